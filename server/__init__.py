@@ -1,0 +1,1 @@
+"""The scrapelab service (FastAPI); arrives with the supervision-service issue."""

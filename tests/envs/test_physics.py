@@ -1,0 +1,118 @@
+"""Force, contact, vial motion and reward behave as the paper's task requires."""
+
+import math
+
+import numpy as np
+import pytest
+
+from tests.conftest import run_scripted
+
+
+def press_on_wall(env, push: float = 0.05, steps: int = 12):
+    env.reset(seed=0)
+    info = {}
+    for i in range(steps):
+        _, _, _, _, info = env.step(np.array([0.0, 1.0 if i < 3 else push, 0.0], dtype=np.float32))
+    return info
+
+
+def test_free_space_force_is_zero(make_env):
+    env = make_env()
+    env.reset(seed=0)
+    for _ in range(5):
+        obs, _, _, _, info = env.step(np.array([0.0, 0.0, -0.5], dtype=np.float32))
+    assert np.allclose(info["force"], 0.0, atol=1e-6)
+    assert np.allclose(obs["observation"][3:], 0.0, atol=1e-6)
+    assert not info["wall_contact"] and info["r_contact"] == -1.0
+
+
+def test_pressing_the_wall_gives_a_force_away_from_it(make_env):
+    env = make_env()
+    info = press_on_wall(env)
+    force = info["force"]
+    # The wall is on the +y side of the vial: it pushes the blade back towards -y.
+    assert force[1] < -2.0
+    assert abs(force[1]) > abs(force[2])
+    assert info["wall_contact"] and info["r_contact"] == 0.0
+
+
+def test_pressing_harder_gives_a_larger_force(make_env):
+    env = make_env()
+    light = abs(press_on_wall(env, push=0.02)["force"][1])
+    firm = abs(press_on_wall(env, push=0.08)["force"][1])
+    assert firm > 1.5 * light > 0
+
+
+def test_friction_opposes_the_scraping_motion(make_env):
+    env = make_env()
+    press_on_wall(env, push=0.05)
+    for _ in range(4):
+        _, _, _, _, down = env.step(np.array([0.0, 0.05, -1.0], dtype=np.float32))
+    for _ in range(4):
+        _, _, _, _, up = env.step(np.array([0.0, 0.05, 1.0], dtype=np.float32))
+    assert down["force"][2] > 0.5  # moving down, the wall drags the blade up
+    assert up["force"][2] < -0.5
+
+
+def test_observed_force_is_bounded_even_when_ramming_the_floor(make_env):
+    env = make_env()
+    env.reset(seed=0)
+    for _ in range(30):
+        obs, _, _, _, info = env.step(np.array([0.0, 0.0, -1.0], dtype=np.float32))
+    assert np.abs(info["force"]).max() > 10.0
+    assert env.observation_space["observation"].contains(obs["observation"])
+
+
+def test_moving_the_free_vial_2cm_triggers_the_vial_penalty(make_env):
+    env = make_env(vial={"in_rack": False})
+    env.reset(seed=0)
+    u = env.unwrapped
+    _, reward_still, _, _, info = env.step(np.zeros(3, dtype=np.float32))
+    assert info["r_vial"] == 0.0
+    client, vial = u.sim.physics_client, u.task.vial_id
+    pos, orn = client.getBasePositionAndOrientation(vial)
+    client.resetBasePositionAndOrientation(vial, [pos[0] + 0.025, pos[1], pos[2]], orn)
+    obs, reward, _, _, info = env.step(np.zeros(3, dtype=np.float32))
+    assert info["vial_displacement"] > 0.02
+    assert info["r_vial"] == pytest.approx(-0.1)
+    expected = -np.linalg.norm(obs["achieved_goal"] - obs["desired_goal"]) + u.spec_.reward.w0 * info["r_contact"]
+    assert reward == pytest.approx(expected + u.spec_.reward.w1 * -0.1, abs=1e-5)
+
+
+def test_vial_in_rack_does_not_move_but_a_free_one_can_be_pushed_over(make_env):
+    for in_rack in (True, False):
+        env = make_env(vial={"in_rack": in_rack}, start={"low": (0.0, -0.03, 0.03), "high": (0.0, -0.03, 0.03)})
+        env.reset(seed=0)
+        for _ in range(40):  # drive the blade through the vial from the outside
+            _, _, _, _, info = env.step(np.array([0.0, 1.0, 0.0], dtype=np.float32))
+        if in_rack:
+            assert info["vial_displacement"] < 1e-6 and info["vial_tilt"] < 1e-6
+        else:
+            assert info["vial_displacement"] > 0.01 or info["vial_tilt"] > math.radians(20)
+
+
+def test_compute_reward_on_a_batch_equals_the_step_rewards(make_env):
+    env = make_env()
+    trace = run_scripted(env, seed=1)
+    rng = np.random.default_rng(0)
+    env.reset(seed=2)
+    for _ in range(20):  # and some wandering without contact
+        obs, reward, terminated, truncated, info = env.step(rng.uniform(-1, 1, 3).astype(np.float32))
+        trace.append((obs, reward, terminated, info, None))
+    achieved = np.stack([t[0]["achieved_goal"] for t in trace])
+    desired = np.stack([t[0]["desired_goal"] for t in trace])
+    infos = np.array([t[3] for t in trace])
+    rewards = np.array([t[1] for t in trace])
+    batch = env.unwrapped.compute_reward(achieved, desired, infos)
+    assert batch.shape == rewards.shape
+    np.testing.assert_allclose(batch, rewards, atol=1e-5)
+    # Relabelled goals (as HER does) change the goal term only.
+    relabelled = env.unwrapped.compute_reward(achieved, achieved, infos)
+    contact_terms = np.array([i["r_contact"] for i in infos]) * env.unwrapped.spec_.reward.w0
+    np.testing.assert_allclose(relabelled, contact_terms, atol=1e-5)
+
+
+def test_compute_reward_without_info_says_what_to_do(make_env):
+    env = make_env()
+    with pytest.raises(ValueError, match="copy_info_dict"):
+        env.unwrapped.compute_reward(np.zeros((2, 3)), np.zeros((2, 3)), [{}, {}])

@@ -1,0 +1,185 @@
+"""PandaScrape environments: the scraping task wired to the Panda with its scraper (panda-gym style)."""
+
+from __future__ import annotations
+
+import ctypes
+import os
+import sys
+from collections.abc import Iterator
+from contextlib import contextmanager
+from typing import Any
+
+import numpy as np
+from gymnasium import spaces
+from gymnasium.utils import seeding
+from panda_gym.envs.core import RobotTaskEnv
+from panda_gym.pybullet import PyBullet
+
+from workflows.envs.config import START_INSIDE_TOP, START_OUTSIDE, StartRegion, TaskSpec, task_spec
+from workflows.envs.robot import PandaScraper
+from workflows.envs.task import VIAL_POSITION, Scrape
+
+# Physics at 1/500 s with 20 substeps, as panda-gym: a control step is 40 ms (25 Hz).
+N_SUBSTEPS = 20
+
+
+_libc = ctypes.CDLL(None)
+
+
+@contextmanager
+def _native_stdout_silenced() -> Iterator[None]:
+    """pybullet's C code prints its connection options to stdout; keep them off our output."""
+    try:
+        fd = sys.stdout.fileno()
+    except (AttributeError, OSError, ValueError):  # captured or replaced stdout: nothing to guard
+        yield
+        return
+    sys.stdout.flush()
+    saved = os.dup(fd)
+    try:
+        with open(os.devnull, "w") as devnull:
+            os.dup2(devnull.fileno(), fd)
+            yield
+            _libc.fflush(None)  # C-buffered text (pybullet's banner at import) goes to /dev/null too
+    finally:
+        os.dup2(saved, fd)
+        os.close(saved)
+
+
+class ScrapeEnv(RobotTaskEnv):
+    """Goal-conditioned vial scraping.
+
+    Observation: ``observation`` = TCP position (m) and ``tanh(F / 10 N)`` of the contact force on the
+    scraper; ``achieved_goal`` = TCP position; ``desired_goal`` = a target at the bottom of the vial.
+    ``info`` carries the goal-independent reward terms (``r_contact``, ``r_vial``), the contact, the
+    raw force (``force``, N), vial displacement and tilt, and the powder removed and remaining.
+
+    Keyword arguments ``vial``, ``scraper``, ``powder``, ``reward``, ``start``, ``goal_height`` and
+    ``region_angle`` take the models of :mod:`workflows.envs.config` or plain dicts.
+
+    ``reset(options=...)`` accepts ``keep_powder`` (carry the powder map on, for multi-pass runs) and
+    ``vial_rotation`` (turn the vial by this many radians before the episode).
+    """
+
+    def __init__(
+        self,
+        render_mode: str = "rgb_array",
+        renderer: str = "Tiny",
+        max_step: float = 0.0025,
+        render_width: int = 480,
+        render_height: int = 360,
+        **spec: Any,
+    ) -> None:
+        self.spec_ = task_spec(**spec)
+        with _native_stdout_silenced():
+            sim = PyBullet(render_mode=render_mode, renderer=renderer, n_substeps=N_SUBSTEPS)
+        sim.create_plane(z_offset=-0.4)
+        sim.create_table(length=1.1, width=0.7, height=0.4, x_offset=-0.3)
+        robot = PandaScraper(sim, self.spec_.scraper, max_step=max_step)
+        task = Scrape(sim, robot, self.spec_)
+        self._initial_state: int | None = None
+        super().__init__(
+            robot,
+            task,
+            render_width=render_width,
+            render_height=render_height,
+            render_target_position=VIAL_POSITION + np.array([0.0, 0.0, 0.05]),
+            render_distance=0.45,
+            render_yaw=60,
+            render_pitch=-35,
+        )
+        self.robot: PandaScraper
+        self.task: Scrape
+        position = spaces.Box(-2.0, 2.0, shape=(3,), dtype=np.float32)
+        self.observation_space = spaces.Dict(
+            dict(
+                observation=spaces.Box(
+                    np.array([-2.0, -2.0, -2.0, -1.0, -1.0, -1.0], dtype=np.float32),
+                    np.array([2.0, 2.0, 2.0, 1.0, 1.0, 1.0], dtype=np.float32),
+                    dtype=np.float32,
+                ),
+                desired_goal=position,
+                achieved_goal=position,
+            )
+        )
+
+    # The same scene every episode: restoring one saved state also resets pybullet's contact cache,
+    # so an episode depends only on the seed, not on the episodes before it.
+    def reset(
+        self, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
+        super(RobotTaskEnv, self).reset(seed=seed, options=options)
+        if seed is not None or self.task.np_random is None:
+            self.task.np_random, _ = seeding.np_random(seed)
+        options = options or {}
+        with self.sim.no_rendering():
+            if self._initial_state is None:
+                self._initial_state = self.sim.save_state()
+            else:
+                self.sim.restore_state(self._initial_state)
+            if "vial_rotation" in options:
+                self.task.vial_rotation = float(options["vial_rotation"])
+            self.robot.reset()
+            self.task.reset(keep_powder=bool(options.get("keep_powder", False)))
+            self.robot.teleport_tcp(self.task.start_position)
+            self.task.begin_episode()
+            self.task.update(scrape=False)
+        observation = self._get_obs()
+        info = self._info(observation)
+        return observation, info
+
+    def step(self, action: np.ndarray) -> tuple[dict[str, np.ndarray], float, bool, bool, dict[str, Any]]:
+        self.robot.set_action(action)
+        self.sim.step()
+        self.task.update()
+        observation = self._get_obs()
+        info = self._info(observation)
+        terminated = bool(info["is_success"])
+        reward = float(self.task.compute_reward(observation["achieved_goal"], observation["desired_goal"], info))
+        return observation, reward, terminated, False, info
+
+    def _info(self, observation: dict[str, np.ndarray]) -> dict[str, Any]:
+        info = self.task.step_info()
+        info["force"] = self.robot.last_force.copy()
+        info["is_success"] = bool(self.task.is_success(observation["achieved_goal"], observation["desired_goal"], info))
+        return info
+
+    # save_state / restore_state also carry the task's own state (goal, powder, vial rotation).
+    def save_state(self) -> int:
+        state_id = super().save_state()
+        self._saved_goal[state_id] = (
+            self.task.goal.copy(),
+            self.task.powder.cells.copy(),
+            self.task.vial_rotation,
+            self.task._prev_tip.copy(),
+            self.task._vial_home.copy(),
+            self.robot.joint_targets.copy(),  # pybullet's saved state leaves the motors' set-points out
+        )
+        return state_id
+
+    def restore_state(self, state_id: int) -> None:
+        self.sim.restore_state(state_id)
+        goal, cells, rotation, prev_tip, home, joint_targets = self._saved_goal[state_id]
+        self.robot.control_joints(joint_targets)
+        self.task.goal = goal.copy()
+        self.task.powder.cells = cells.copy()
+        self.task.vial_rotation = rotation
+        self.task._prev_tip = prev_tip.copy()
+        self.task._vial_home = home.copy()
+
+
+class PandaScrapeEnv(ScrapeEnv):
+    """Experiment I: a fixed start at the top of the vial, inside; scrape down to the goal."""
+
+    def __init__(self, start: StartRegion | dict[str, Any] = START_INSIDE_TOP, **kwargs: Any) -> None:
+        super().__init__(start=start, **kwargs)
+
+
+class PandaInsertScrapeEnv(ScrapeEnv):
+    """Experiment II: start outside the vial, so the policy must insert the scraper and then scrape."""
+
+    def __init__(self, start: StartRegion | dict[str, Any] = START_OUTSIDE, **kwargs: Any) -> None:
+        super().__init__(start=start, **kwargs)
+
+
+__all__ = ["PandaInsertScrapeEnv", "PandaScrapeEnv", "ScrapeEnv", "TaskSpec"]

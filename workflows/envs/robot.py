@@ -1,0 +1,146 @@
+"""The Franka Panda holding a laboratory scraper, commanded by small Cartesian steps of the blade tip."""
+
+from __future__ import annotations
+
+import numpy as np
+from gymnasium import spaces
+from panda_gym.envs.core import PyBulletRobot
+from panda_gym.pybullet import PyBullet
+
+from workflows.envs.config import ScraperSpec
+from workflows.envs.scraper_urdf import BLADE_LINK, HANDLE_LINK, TIP_LINK, panda_with_scraper_urdf
+
+ARM_JOINTS = np.arange(7)
+FINGER_JOINTS = np.array([9, 10])
+# Tool pointing straight down, blade faces normal to the world y axis (facing the +y wall of the vial).
+TOOL_ORIENTATION = np.array([1.0, 0.0, 0.0, 0.0])
+NEUTRAL_JOINTS = np.array([0.0, 0.41, 0.0, -1.85, 0.0, 2.26, 0.79])
+FORCE_SCALE = 10.0  # N; observed force is tanh(F / FORCE_SCALE), inside the declared bounds [-1, 1]
+
+
+class PandaScraper(PyBulletRobot):
+    """Panda with a scraper in its closed gripper; the tool centre point (TCP) is the blade tip.
+
+    Action ``(dx, dy, dz)`` in ``[-1, 1]^3`` sets the TCP target at most ``max_step`` metres per
+    axis from where the TCP is; inverse kinematics turns it into joint targets within the
+    joint limits, keeping the tool's orientation fixed.
+
+    The force is the sum of the contact forces that every other body exerts on the scraper (handle
+    and blade), in world axes, read from pybullet's contact solver at the end of the control step.
+
+    .. note:: Why contact forces and not a force/torque joint sensor on the flange: pybullet's joint
+       sensor reports the constraint force of the fixed joint, which carries the tool's weight and the
+       inertial and motor-servo transients of position control; taring those out is noisy at 25 Hz.
+       The contact force is what a tared F/T sensor measures in steady state, is exactly zero in free
+       space, and is the collision-detection signal the paper's simulation used.
+    """
+
+    def __init__(
+        self,
+        sim: PyBullet,
+        scraper: ScraperSpec,
+        base_position: np.ndarray | None = None,
+        max_step: float = 0.0025,
+    ) -> None:
+        self.scraper = scraper
+        self.max_step = max_step
+        action_space = spaces.Box(-1.0, 1.0, shape=(3,), dtype=np.float32)
+        super().__init__(
+            sim,
+            body_name="panda",
+            file_name=str(panda_with_scraper_urdf(scraper)),
+            base_position=base_position if base_position is not None else np.array([-0.6, 0.0, 0.0]),
+            action_space=action_space,
+            joint_indices=np.concatenate([ARM_JOINTS, FINGER_JOINTS]),
+            joint_forces=np.array([87.0, 87.0, 87.0, 87.0, 12.0, 120.0, 120.0, 170.0, 170.0]),
+        )
+        client = self.sim.physics_client
+        self.body_id = self.sim._bodies_idx[self.body_name]
+        names = {client.getJointInfo(self.body_id, j)[12].decode(): j for j in range(client.getNumJoints(self.body_id))}
+        self.tip_link = names[TIP_LINK]
+        self.blade_link = names[BLADE_LINK]
+        self.tool_links = frozenset({names[HANDLE_LINK], self.blade_link})
+        movable = [j for j in range(client.getNumJoints(self.body_id)) if client.getJointInfo(self.body_id, j)[2] != 4]
+        info = [client.getJointInfo(self.body_id, j) for j in movable]
+        self._lower = np.array([i[8] for i in info])
+        self._upper = np.array([i[9] for i in info])
+        self._rest = np.concatenate([NEUTRAL_JOINTS, [scraper.handle_radius] * 2])
+        self._fingers_closed = np.array([scraper.handle_radius] * 2)
+        self.last_force = np.zeros(3)
+        self.target_tcp = np.zeros(3)
+        self.joint_targets = np.zeros(len(self.joint_indices))
+
+    # -- commands ---------------------------------------------------------------------------
+    def set_action(self, action: np.ndarray) -> None:
+        action = np.clip(np.asarray(action, dtype=np.float64), -1.0, 1.0)
+        # From where the TCP is, as panda-gym does: a blade held back by the wall presses with a
+        # force proportional to the commanded step (about 160 N per unit action), never winding up.
+        self.command_tcp(self.get_tcp_position() + action * self.max_step)
+
+    def command_tcp(self, target: np.ndarray) -> None:
+        """Servo towards a TCP position (one control step's worth; callers bound the distance)."""
+        self.target_tcp = np.asarray(target, dtype=np.float64)
+        arm = self._ik(self.target_tcp)
+        self.control_joints(np.concatenate([arm, self._fingers_closed]))
+
+    def control_joints(self, target_angles: np.ndarray) -> None:
+        self.joint_targets = np.asarray(target_angles, dtype=np.float64)
+        super().control_joints(target_angles)
+
+    def hold(self) -> None:
+        """Hold the current joint angles: nothing moves (used while a run waits for an operator)."""
+        self.control_joints(self.get_joint_angles())
+
+    def _ik(self, target: np.ndarray) -> np.ndarray:
+        # Plain damped-least-squares IK seeded by the current joints: the null-space variant of
+        # pybullet biases the TCP by ~0.3 mm towards its rest pose, which would drift every step.
+        q = self.sim.physics_client.calculateInverseKinematics(
+            self.body_id,
+            self.tip_link,
+            targetPosition=target.tolist(),
+            targetOrientation=TOOL_ORIENTATION.tolist(),
+            maxNumIterations=20,
+            residualThreshold=1e-6,
+        )
+        return np.clip(np.asarray(q[:7]), self._lower[:7], self._upper[:7])
+
+    def teleport_tcp(self, target: np.ndarray, iterations: int = 8) -> float:
+        """Place the arm (without simulating) so that the TCP is at ``target``; returns the error, m."""
+        self.set_joint_angles(np.concatenate([NEUTRAL_JOINTS, self._fingers_closed]))
+        for _ in range(iterations):
+            arm = self._ik(np.asarray(target))
+            self.set_joint_angles(np.concatenate([arm, self._fingers_closed]))
+        self.control_joints(np.concatenate([arm, self._fingers_closed]))
+        self.target_tcp = np.asarray(target, dtype=np.float64)
+        return float(np.linalg.norm(self.get_tcp_position() - target))
+
+    # -- readings ---------------------------------------------------------------------------
+    def get_tcp_position(self) -> np.ndarray:
+        return np.asarray(self.sim.physics_client.getLinkState(self.body_id, self.tip_link)[0])
+
+    def get_tcp_orientation(self) -> np.ndarray:
+        return np.asarray(self.sim.physics_client.getLinkState(self.body_id, self.tip_link)[1])
+
+    def get_joint_angles(self) -> np.ndarray:
+        states = self.sim.physics_client.getJointStates(self.body_id, self.joint_indices)
+        return np.array([s[0] for s in states])
+
+    def measure_force(self) -> np.ndarray:
+        """Contact force on the scraper from everything else, N, world axes."""
+        force = np.zeros(3)
+        for cp in self.sim.physics_client.getContactPoints(bodyA=self.body_id):
+            if cp[1] == self.body_id and cp[3] in self.tool_links and cp[2] != self.body_id:
+                # contactNormalOnB points from B to A, so this is the normal force B exerts on A;
+                # pybullet reports the friction acting on B, hence the minus sign.
+                force += cp[9] * np.asarray(cp[7])
+                force -= cp[10] * np.asarray(cp[11]) + cp[12] * np.asarray(cp[13])
+        self.last_force = force
+        return force
+
+    def get_obs(self) -> np.ndarray:
+        force = self.measure_force()
+        return np.concatenate([self.get_tcp_position(), np.tanh(force / FORCE_SCALE)])
+
+    def reset(self) -> None:
+        self.set_joint_angles(np.concatenate([NEUTRAL_JOINTS, self._fingers_closed]))
+        self.last_force = np.zeros(3)

@@ -1,0 +1,308 @@
+"""The scraping task: the vial and its powder, the goal at the bottom of the vial, reward and success."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any, Protocol
+
+import numpy as np
+from panda_gym.envs.core import Task
+from panda_gym.pybullet import PyBullet
+
+from workflows.envs.config import TaskSpec, VialSpec
+from workflows.envs.powder import PowderMap
+
+VIAL_POSITION = np.array([0.0, 0.0, 0.0])  # centre of the vial's footprint on the bench
+# The vial's local +x axis faces the tool (world +y) when it has not been rotated.
+VIAL_BASE_YAW = math.pi / 2
+# Centre of mass of the glass, above the inner floor (pybullet places and reports bodies by it).
+_COM_HEIGHT_FRACTION = 0.4
+R_CONTACT = -1.0
+R_VIAL = -0.1
+# A contact whose normal is within ~45 degrees of horizontal is on the wall, not the floor or rim.
+_WALL_NORMAL_MAX_Z = 0.7
+_MIN_COLLISION_WALL = 0.006
+_MAX_COMPOUND = 16
+
+
+class ScraperTool(Protocol):
+    """What the task needs to know about the tool: where its tip is and which body/link the blade is."""
+
+    body_id: int
+    blade_link: int
+
+    def get_tcp_position(self) -> np.ndarray: ...
+
+
+@dataclass
+class StepReport:
+    """Goal-independent facts about the last control step (they go to ``info``)."""
+
+    wall_contact: bool
+    wall_force: float
+    inside: bool
+    vial_displacement: float
+    vial_tilt: float
+    powder_removed: float
+
+
+def create_vial(sim: PyBullet, spec: VialSpec, position: np.ndarray) -> int:
+    """A hollow glass tube with a floor, as one compound rigid body; its frame is the inner floor centre."""
+    client = sim.physics_client
+    n = spec.segments
+    r, t, h = spec.inner_radius, spec.wall_thickness, spec.height
+    # Collision walls are thicker than the glass, outwards only: a thin blade pressed hard against a
+    # 1 mm box can tunnel through it, and nothing ever touches the outer skin of a vial in a rack.
+    def ring(thickness: float) -> tuple[list[list[float]], list[list[float]], list[list[float]]]:
+        # Each flat segment's chord is slightly widened so neighbours overlap and leave no gap.
+        half_chord = (r + thickness) * math.tan(math.pi / n) * 1.05
+        extents, positions, orientations = [], [], []
+        for k in range(n):
+            phi = 2 * math.pi * k / n
+            extents.append([thickness / 2, half_chord, h / 2])
+            positions.append([(r + thickness / 2) * math.cos(phi), (r + thickness / 2) * math.sin(phi), h / 2])
+            orientations.append(list(client.getQuaternionFromEuler([0, 0, phi])))
+        floor = r + thickness
+        extents.append([floor * 0.8, floor * 0.8, spec.floor_thickness / 2])
+        positions.append([0.0, 0.0, -spec.floor_thickness / 2])
+        orientations.append([0.0, 0.0, 0.0, 1.0])
+        return extents, positions, orientations
+
+    # pybullet caps a compound shape at 16 children: the ring is split into chunks, the first on the
+    # base and the others on links held by fixed joints (one rigid body all the same).
+    collision_parts, visual_parts = [], []
+    for thickness, parts in ((max(t, _MIN_COLLISION_WALL), collision_parts), (t, visual_parts)):
+        extents, positions, orientations = ring(thickness)
+        for first in range(0, len(extents), _MAX_COMPOUND):
+            chunk = slice(first, first + _MAX_COMPOUND)
+            count = len(extents[chunk])
+            if parts is collision_parts:
+                parts.append(
+                    client.createCollisionShapeArray(
+                        shapeTypes=[client.GEOM_BOX] * count,
+                        halfExtents=extents[chunk],
+                        collisionFramePositions=positions[chunk],
+                        collisionFrameOrientations=orientations[chunk],
+                    )
+                )
+            else:
+                parts.append(
+                    client.createVisualShapeArray(
+                        shapeTypes=[client.GEOM_BOX] * count,
+                        halfExtents=extents[chunk],
+                        visualFramePositions=positions[chunk],
+                        visualFrameOrientations=orientations[chunk],
+                    )
+                )
+    links = len(collision_parts) - 1
+    part_mass = spec.mass / len(collision_parts)
+    com = [0.0, 0.0, h * _COM_HEIGHT_FRACTION]
+    body = client.createMultiBody(
+        baseMass=0.0 if spec.in_rack else part_mass,
+        baseCollisionShapeIndex=collision_parts[0],
+        baseVisualShapeIndex=visual_parts[0],
+        basePosition=[position[0], position[1], position[2] + spec.floor_thickness + com[2]],
+        baseOrientation=client.getQuaternionFromEuler([0, 0, VIAL_BASE_YAW]),
+        baseInertialFramePosition=com,
+        linkMasses=[part_mass] * links,
+        linkCollisionShapeIndices=collision_parts[1:],
+        linkVisualShapeIndices=visual_parts[1:],
+        linkPositions=[[0.0, 0.0, 0.0]] * links,
+        linkOrientations=[[0.0, 0.0, 0.0, 1.0]] * links,
+        linkInertialFramePositions=[com] * links,
+        linkInertialFrameOrientations=[[0.0, 0.0, 0.0, 1.0]] * links,
+        linkParentIndices=[0] * links,
+        linkJointTypes=[client.JOINT_FIXED] * links,
+        linkJointAxis=[[0.0, 0.0, 1.0]] * links,
+    )
+    for link in range(-1, links):
+        client.changeVisualShape(body, link, rgbaColor=[0.75, 0.88, 0.95, 0.35], specularColor=[0.9, 0.9, 0.9])
+        client.changeDynamics(body, link, lateralFriction=0.4, spinningFriction=0.001)
+    sim._bodies_idx["vial"] = body
+    return body
+
+
+class Scrape(Task):
+    """Reach a target at the bottom of the vial while keeping the blade on the wall.
+
+    Reward (the paper's equation): ``R = R_goal + w0 * R_contact + w1 * R_vial`` with
+    ``R_goal = -||goal - achieved||``, ``R_contact = -1`` while the TCP is inside the vial and the blade
+    does not touch the wall, ``R_vial = -0.1`` once the vial has moved more than 2 cm.
+
+    .. warning:: ``compute_reward`` is called by HER on relabelled batches from the past, so it never
+       reads the simulator: the contact and vial terms of each transition travel in its ``info``
+       (train with ``copy_info_dict=True``).
+    """
+
+    def __init__(self, sim: PyBullet, tool: ScraperTool, spec: TaskSpec) -> None:
+        super().__init__(sim)
+        self.spec = spec
+        self.tool = tool
+        self.vial_id = create_vial(sim, spec.vial, VIAL_POSITION)
+        self.powder = PowderMap(spec.powder)
+        self.vial_rotation = 0.0
+        self.start_position = np.zeros(3)
+        self._vial_home = np.zeros(3)
+        self._prev_tip = np.zeros(3)
+        self._blade_half_angle = math.asin(min(1.0, spec.scraper.blade_width / 2 / spec.vial.inner_radius))
+        self.last_report = StepReport(False, 0.0, False, 0.0, 0.0, 0.0)
+        self.np_random = np.random.default_rng()
+
+    # -- episode ----------------------------------------------------------------------------
+    def reset(self, keep_powder: bool = False) -> None:
+        """Sample a start and a goal, stand the vial upright (with its current rotation)."""
+        self.place_vial_upright()
+        if not keep_powder:
+            self.powder.reset()
+        start = self.spec.start
+        offset = self.np_random.uniform(np.array(start.low), np.array(start.high))
+        self.start_position = self.vial_floor_centre() + offset
+        self.goal = self._sample_goal()
+        self.last_report = StepReport(False, 0.0, False, 0.0, 0.0, 0.0)
+
+    def _sample_goal(self) -> np.ndarray:
+        vial, scraper = self.spec.vial, self.spec.scraper
+        half = vial.inner_radius * math.sin(self.spec.region_angle / 2)
+        x = float(self.np_random.uniform(-half, half))
+        # Where the TCP sits when the flat blade, at lateral offset x, rests against the curved wall.
+        reach = vial.inner_radius * math.cos(math.pi / vial.segments)  # flat segments lie a bit inside
+        y = math.sqrt(max(reach**2 - (abs(x) + scraper.blade_width / 2) ** 2, 0.0)) - scraper.blade_thickness / 2
+        z = float(self.np_random.uniform(*self.spec.goal_height))
+        return self.vial_floor_centre() + np.array([x, y - 0.0003, z])
+
+    def place_vial_upright(self) -> None:
+        client = self.sim.physics_client
+        vial = self.spec.vial
+        position = [
+            VIAL_POSITION[0],
+            VIAL_POSITION[1],
+            VIAL_POSITION[2] + vial.floor_thickness + vial.height * _COM_HEIGHT_FRACTION,
+        ]
+        orientation = client.getQuaternionFromEuler([0, 0, VIAL_BASE_YAW + self.vial_rotation])
+        client.resetBasePositionAndOrientation(self.vial_id, position, orientation)
+        client.resetBaseVelocity(self.vial_id, [0, 0, 0], [0, 0, 0])
+        self._vial_home = self.vial_centre()
+
+    def rotate_vial(self, angle: float) -> None:
+        """Turn the vial about its own axis by ``angle`` rad (positive: counter-clockwise from above)."""
+        self.vial_rotation = (self.vial_rotation + angle) % (2 * math.pi)
+        self.place_vial_upright()
+
+    def begin_episode(self) -> None:
+        """Called once the robot stands at the start: the sweep starts from here."""
+        self._prev_tip = self.tool.get_tcp_position()
+
+    # -- geometry ---------------------------------------------------------------------------
+    def vial_centre(self) -> np.ndarray:
+        return np.asarray(self.sim.physics_client.getBasePositionAndOrientation(self.vial_id)[0])
+
+    def vial_floor_centre(self) -> np.ndarray:
+        return VIAL_POSITION + np.array([0.0, 0.0, self.spec.vial.floor_thickness])
+
+    def to_vial_frame(self, point: np.ndarray) -> np.ndarray:
+        """A world point in the vial's frame (origin at the inner floor centre, x facing the tool at rotation 0)."""
+        client = self.sim.physics_client
+        pos, orn = client.getBasePositionAndOrientation(self.vial_id)
+        # The body's reported position is its centre of mass; shift back to the frame origin.
+        inv_pos, inv_orn = client.invertTransform(pos, orn)
+        local = np.asarray(client.multiplyTransforms(inv_pos, inv_orn, point.tolist(), [0, 0, 0, 1])[0])
+        return local + np.array([0.0, 0.0, self.spec.vial.height * _COM_HEIGHT_FRACTION])
+
+    def vial_tilt(self) -> float:
+        """Angle between the vial's axis and the vertical, rad."""
+        orn = self.sim.physics_client.getBasePositionAndOrientation(self.vial_id)[1]
+        axis_z = self.sim.physics_client.getMatrixFromQuaternion(orn)[8]
+        return float(math.acos(max(-1.0, min(1.0, axis_z))))
+
+    # -- per step ---------------------------------------------------------------------------
+    def update(self, scrape: bool = True) -> StepReport:
+        """Read contacts after a control step, scrape the swept powder; returns the step's facts."""
+        client = self.sim.physics_client
+        wall_force = 0.0
+        for cp in client.getContactPoints(bodyA=self.vial_id, bodyB=self.tool.body_id, linkIndexB=self.tool.blade_link):
+            if abs(cp[7][2]) < _WALL_NORMAL_MAX_Z:
+                wall_force += cp[9]
+        tip = self.tool.get_tcp_position()
+        local_tip = self.to_vial_frame(tip)
+        local_prev = self.to_vial_frame(self._prev_tip)
+        vial = self.spec.vial
+        inside = bool(np.hypot(local_tip[0], local_tip[1]) < vial.inner_radius and 0.0 <= local_tip[2] <= vial.height)
+        contact = wall_force > 0.0
+        removed = 0.0
+        if scrape and wall_force >= self.spec.powder.contact_threshold:
+            angle = math.atan2(local_tip[1], local_tip[0])
+            removed = self.powder.sweep(angle, self._blade_half_angle, local_prev[2], local_tip[2])
+        self._prev_tip = tip
+        self.last_report = StepReport(
+            wall_contact=contact,
+            wall_force=wall_force,
+            inside=inside,
+            vial_displacement=float(np.linalg.norm(self.vial_centre() - self._vial_home)),
+            vial_tilt=self.vial_tilt(),
+            powder_removed=removed,
+        )
+        return self.last_report
+
+    def step_info(self) -> dict[str, Any]:
+        """The goal-independent reward terms and the step's facts, for ``info`` (and HER's copy of it)."""
+        report = self.last_report
+        return {
+            "r_contact": R_CONTACT if (report.inside and not report.wall_contact) else 0.0,
+            "r_vial": R_VIAL if report.vial_displacement > self.spec.reward.vial_moved_threshold else 0.0,
+            "wall_contact": report.wall_contact,
+            "wall_force": report.wall_force,
+            "inside": report.inside,
+            "vial_displacement": report.vial_displacement,
+            "vial_tilt": report.vial_tilt,
+            "powder_removed": report.powder_removed,
+            "powder_remaining": self.powder.remaining_fraction(),
+        }
+
+    # -- goal-conditioned interface ----------------------------------------------------------
+    def get_obs(self) -> np.ndarray:
+        return np.empty(0)
+
+    def get_achieved_goal(self) -> np.ndarray:
+        return self.tool.get_tcp_position()
+
+    def is_success(
+        self, achieved_goal: np.ndarray, desired_goal: np.ndarray, info: Mapping[str, Any] | None = None
+    ) -> np.ndarray:
+        """Within the goal tolerance while the blade touches the wall."""
+        distance = np.linalg.norm(np.asarray(achieved_goal) - np.asarray(desired_goal), axis=-1)
+        contact = _info_terms(info, "wall_contact", np.shape(distance)) if info is not None else False
+        return np.asarray((distance < self.spec.reward.distance_threshold) & np.asarray(contact, dtype=bool))
+
+    def compute_reward(
+        self,
+        achieved_goal: np.ndarray,
+        desired_goal: np.ndarray,
+        info: Mapping[str, Any] | Sequence[Mapping[str, Any]] | None = None,
+    ) -> np.ndarray:
+        distance = np.linalg.norm(np.asarray(achieved_goal) - np.asarray(desired_goal), axis=-1)
+        shape = np.shape(distance)
+        r_contact = _info_terms(info, "r_contact", shape)
+        r_vial = _info_terms(info, "r_vial", shape)
+        weights = self.spec.reward
+        return np.asarray(-distance + weights.w0 * r_contact + weights.w1 * r_vial, dtype=np.float32)
+
+
+def _info_terms(info: Any, key: str, shape: tuple[int, ...]) -> np.ndarray:
+    """One info field, for a single ``info`` dict or a batch (sequence or array of dicts, as HER passes)."""
+    if info is None:
+        raise ValueError(
+            f"compute_reward needs the step's info ({key!r}); with HerReplayBuffer set copy_info_dict=True"
+        )
+    if isinstance(info, Mapping):
+        if key not in info:
+            raise ValueError(f"info has no {key!r}: pass the info returned by step() (HER: copy_info_dict=True)")
+        return np.broadcast_to(np.asarray(info[key], dtype=np.float64), shape)
+    try:
+        values = np.array([item[key] for item in info], dtype=np.float64)
+    except (KeyError, TypeError) as err:
+        raise ValueError(
+            f"info has no {key!r}: pass the infos returned by step() (HER: copy_info_dict=True)"
+        ) from err
+    return values.reshape(shape)
