@@ -50,7 +50,11 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="scrapelab", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
     demo = sub.add_parser("demo", help="run scripted scraping episodes in simulation and print the results")
-    demo.add_argument("--env", default="scrapelab/PandaScrape-v0", choices=["scrapelab/PandaScrape-v0", "scrapelab/PandaInsertScrape-v0"])
+    demo.add_argument(
+        "--env",
+        default="scrapelab/PandaScrape-v0",
+        choices=["scrapelab/PandaScrape-v0", "scrapelab/PandaInsertScrape-v0"],
+    )
     demo.add_argument("--episodes", type=int, default=1)
     demo.add_argument("--seed", type=int, default=0)
     demo.add_argument("--free-vial", action="store_true", help="vial free on the bench instead of in a rack")

@@ -15,7 +15,6 @@ from workflows.envs.config import TaskSpec
 from workflows.envs.robot import FORCE_SCALE
 from workflows.envs.task import VIAL_POSITION
 
-
 _NEWTONS_PER_ACTION = 160.0
 
 

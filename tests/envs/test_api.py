@@ -26,10 +26,12 @@ def test_sb3_checker_passes(make_env, env_id):
 def test_episode_is_truncated_after_50_steps(make_env, env_id):
     env = make_env(env_id)
     env.reset(seed=0)
-    for step in range(1, 51):
+    steps, truncated = 0, False
+    while not truncated:
         _, _, terminated, truncated, _ = env.step(np.zeros(3, dtype=np.float32))
-        assert not terminated
-    assert truncated and step == 50
+        steps += 1
+        assert not terminated and steps <= 50
+    assert steps == 50
 
 
 def test_observation_layout_and_bounds(make_env):

@@ -67,7 +67,7 @@ def test_moving_the_free_vial_2cm_triggers_the_vial_penalty(make_env):
     env = make_env(vial={"in_rack": False})
     env.reset(seed=0)
     u = env.unwrapped
-    _, reward_still, _, _, info = env.step(np.zeros(3, dtype=np.float32))
+    _, _, _, _, info = env.step(np.zeros(3, dtype=np.float32))
     assert info["r_vial"] == 0.0
     client, vial = u.sim.physics_client, u.task.vial_id
     pos, orn = client.getBasePositionAndOrientation(vial)
@@ -97,7 +97,7 @@ def test_compute_reward_on_a_batch_equals_the_step_rewards(make_env):
     rng = np.random.default_rng(0)
     env.reset(seed=2)
     for _ in range(20):  # and some wandering without contact
-        obs, reward, terminated, truncated, info = env.step(rng.uniform(-1, 1, 3).astype(np.float32))
+        obs, reward, terminated, _, info = env.step(rng.uniform(-1, 1, 3).astype(np.float32))
         trace.append((obs, reward, terminated, info, None))
     achieved = np.stack([t[0]["achieved_goal"] for t in trace])
     desired = np.stack([t[0]["desired_goal"] for t in trace])

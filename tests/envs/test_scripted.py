@@ -13,7 +13,9 @@ def test_scripted_controller_solves_experiment_one(make_env):
         trace = run_scripted(env, seed)
         obs, _, terminated, info, _ = trace[-1]
         assert terminated and info["is_success"]
-        assert np.linalg.norm(obs["achieved_goal"] - obs["desired_goal"]) < env.unwrapped.spec_.reward.distance_threshold
+        assert (
+            np.linalg.norm(obs["achieved_goal"] - obs["desired_goal"]) < env.unwrapped.spec_.reward.distance_threshold
+        )
         contact = [t[3]["wall_contact"] for t in trace]
         first = contact.index(True)
         assert all(contact[first:]), "contact is held once the blade is on the wall"
@@ -62,10 +64,9 @@ def test_a_pass_removes_powder_from_the_swept_cells_only(make_env):
     # The blade runs down the wall region in front of it (sector 0, and its neighbours) over the coat.
     assert {s for s, _ in changed} <= {0, 1, u.spec_.powder.sectors - 1}
     assert len({b for _, b in changed}) >= u.spec_.powder.bands - 2
+    # info["powder_removed"] adds up to what left the wall.
     removed = sum(i["powder_removed"] for i in controller_trace)
-    assert removed == np.float64(1.0 - after.sum() / before.sum()).round(12) or abs(
-        removed - (1.0 - after.sum() / before.sum())
-    ) < 1e-9
+    assert abs(removed - (1.0 - after.sum() / before.sum())) < 1e-9
 
 
 def test_rotating_the_vial_brings_another_sector_under_the_blade(make_env):
@@ -126,7 +127,7 @@ def test_same_seed_same_trajectory(make_env):
     _rollout(first, seed=3)  # an unrelated episode in between changes nothing
     c, _ = _rollout(first, seed=7)
     np.testing.assert_array_equal(a, c)
-    d, goal_d = _rollout(first, seed=8)
+    _, goal_d = _rollout(first, seed=8)
     assert not np.array_equal(goal_a, goal_d)
 
 

@@ -8,7 +8,7 @@ All lengths are in metres, in the vial's frame (origin at the centre of the inne
 from __future__ import annotations
 
 import math
-from enum import Enum
+from enum import StrEnum
 from typing import Annotated, Any, Self
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
@@ -60,7 +60,7 @@ class ScraperSpec(_Spec):
         return self
 
 
-class PowderProfile(str, Enum):
+class PowderProfile(StrEnum):
     full = "full"
     one_side = "one_side"
     patches = "patches"
@@ -141,9 +141,10 @@ class TaskSpec(_Spec):
     powder: PowderSpec = PowderSpec()
     reward: RewardSpec = RewardSpec()
     start: StartRegion = START_INSIDE_TOP
-    goal_height: Annotated[
-        tuple[float, float], Field(description="Range of goal heights above the floor, m.")
-    ] = (0.004, 0.007)
+    goal_height: Annotated[tuple[float, float], Field(description="Range of goal heights above the floor, m.")] = (
+        0.004,
+        0.007,
+    )
     region_angle: Annotated[
         float, Field(gt=0.0, le=math.pi, description="Angular width of the wall region in front of the tool, rad.")
     ] = math.pi / 12

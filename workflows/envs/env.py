@@ -13,10 +13,10 @@ import numpy as np
 from gymnasium import spaces
 from gymnasium.utils import seeding
 from panda_gym.envs.core import RobotTaskEnv
-from panda_gym.pybullet import PyBullet
 
 from workflows.envs.config import START_INSIDE_TOP, START_OUTSIDE, StartRegion, TaskSpec, task_spec
 from workflows.envs.robot import PandaScraper
+from workflows.envs.sim import ScrapeSim
 from workflows.envs.task import VIAL_POSITION, Scrape
 
 # Physics at 1/500 s with 20 substeps, as panda-gym: a control step is 40 ms (25 Hz).
@@ -72,7 +72,7 @@ class ScrapeEnv(RobotTaskEnv):
     ) -> None:
         self.spec_ = task_spec(**spec)
         with _native_stdout_silenced():
-            sim = PyBullet(render_mode=render_mode, renderer=renderer, n_substeps=N_SUBSTEPS)
+            sim = ScrapeSim(render_mode=render_mode, renderer=renderer, n_substeps=N_SUBSTEPS)
         sim.create_plane(z_offset=-0.4)
         sim.create_table(length=1.1, width=0.7, height=0.4, x_offset=-0.3)
         robot = PandaScraper(sim, self.spec_.scraper, max_step=max_step)

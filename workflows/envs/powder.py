@@ -53,7 +53,7 @@ class PowderMap:
         return float(self.cells.sum() / total) if total > 0 else 0.0
 
     def sector_of(self, angle: float) -> int:
-        return int(math.floor((angle + self.sector_width / 2) / self.sector_width)) % self.spec.sectors
+        return math.floor((angle + self.sector_width / 2) / self.sector_width) % self.spec.sectors
 
     def swept_cells(self, angle: float, half_width: float, z_from: float, z_to: float) -> tuple[np.ndarray, np.ndarray]:
         """Indices (sectors, bands) of the cells that a blade edge covering ``angle +- half_width``
@@ -71,14 +71,24 @@ class PowderMap:
 
     def sweep(self, angle: float, half_width: float, z_from: float, z_to: float) -> float:
         """Scrape the swept cells; returns the removed powder as a fraction of the initial total."""
-        sectors, bands = self.swept_cells(angle, half_width, z_from, z_to)
-        if sectors.size == 0:
-            return 0.0
-        before = self.cells[sectors, bands].sum()
-        self.cells[sectors, bands] *= 1.0 - self.spec.removal_efficiency
-        removed = before - self.cells[sectors, bands].sum()
+        lo_z, hi_z = min(z_from, z_to), max(z_from, z_to)
+        edges = self.band_edges
+        # Bands b with edges[b+1] > lo_z and edges[b] <= hi_z: a contiguous run (same rule as swept_cells).
+        first_band = int(np.searchsorted(edges[1:], lo_z, side="right"))
+        last_band = int(np.searchsorted(edges[:-1], hi_z, side="right")) - 1
         total = self.total_initial
-        return float(removed / total) if total > 0 else 0.0
+        if first_band > last_band or total <= 0:
+            return 0.0
+        width = self.sector_width
+        first = math.floor((angle - half_width + width / 2) / width)
+        last = math.floor((angle + half_width + width / 2) / width)
+        keep = 1.0 - self.spec.removal_efficiency
+        removed = 0.0
+        for sector in {k % self.spec.sectors for k in range(first, last + 1)}:
+            row = self.cells[sector, first_band : last_band + 1]
+            removed += float(row.sum()) * self.spec.removal_efficiency
+            row *= keep
+        return removed / total
 
     def sector_remaining(self) -> np.ndarray:
         """Powder left per sector, as a fraction of that sector's initial powder (0 where none was)."""

@@ -3,18 +3,20 @@
 from __future__ import annotations
 
 import numpy as np
+import pybullet
 from gymnasium import spaces
 from panda_gym.envs.core import PyBulletRobot
-from panda_gym.pybullet import PyBullet
 
 from workflows.envs.config import ScraperSpec
 from workflows.envs.scraper_urdf import BLADE_LINK, HANDLE_LINK, TIP_LINK, panda_with_scraper_urdf
+from workflows.envs.sim import ScrapeSim
 
 ARM_JOINTS = np.arange(7)
 FINGER_JOINTS = np.array([9, 10])
 # Tool pointing straight down, blade faces normal to the world y axis (facing the +y wall of the vial).
 TOOL_ORIENTATION = np.array([1.0, 0.0, 0.0, 0.0])
 NEUTRAL_JOINTS = np.array([0.0, 0.41, 0.0, -1.85, 0.0, 2.26, 0.79])
+_IK_DAMPING = 1e-3
 FORCE_SCALE = 10.0  # N; observed force is tanh(F / FORCE_SCALE), inside the declared bounds [-1, 1]
 
 
@@ -37,7 +39,7 @@ class PandaScraper(PyBulletRobot):
 
     def __init__(
         self,
-        sim: PyBullet,
+        sim: ScrapeSim,
         scraper: ScraperSpec,
         base_position: np.ndarray | None = None,
         max_step: float = 0.0025,
@@ -69,6 +71,8 @@ class PandaScraper(PyBulletRobot):
         self.last_force = np.zeros(3)
         self.target_tcp = np.zeros(3)
         self.joint_targets = np.zeros(len(self.joint_indices))
+        self._joint_list = self.joint_indices.tolist()
+        self._force_list = self.joint_forces.tolist()
 
     # -- commands ---------------------------------------------------------------------------
     def set_action(self, action: np.ndarray) -> None:
@@ -85,21 +89,44 @@ class PandaScraper(PyBulletRobot):
 
     def control_joints(self, target_angles: np.ndarray) -> None:
         self.joint_targets = np.asarray(target_angles, dtype=np.float64)
-        super().control_joints(target_angles)
+        self.sim.motor_control(
+            self.body_id,
+            self._joint_list,
+            pybullet.POSITION_CONTROL,
+            targetPositions=self.joint_targets.tolist(),
+            forces=self._force_list,
+        )
 
     def hold(self) -> None:
         """Hold the current joint angles: nothing moves (used while a run waits for an operator)."""
         self.control_joints(self.get_joint_angles())
 
     def _ik(self, target: np.ndarray) -> np.ndarray:
-        # Plain damped-least-squares IK seeded by the current joints: the null-space variant of
-        # pybullet biases the TCP by ~0.3 mm towards its rest pose, which would drift every step.
-        q = self.sim.physics_client.calculateInverseKinematics(
+        """Joint targets that put the TCP at ``target`` with the tool's fixed orientation.
+
+        One damped-least-squares step on pybullet's Jacobian at the current joints: for the small
+        per-step moves it is exact to a few micrometres, where ``calculateInverseKinematics`` leaves
+        up to 0.5 mm on a diagonal 2.5 mm step after 20 iterations, at twice the cost.
+        """
+        q = self.get_joint_angles()
+        pos, orn = self.sim.get_link_state(self.body_id, self.tip_link)[:2]
+        zeros = [0.0] * len(q)
+        jac_t, jac_r = self.sim.calculate_jacobian(
+            self.body_id, self.tip_link, [0.0, 0.0, 0.0], q.tolist(), zeros, zeros
+        )
+        jac = np.vstack([np.asarray(jac_t)[:, :7], np.asarray(jac_r)[:, :7]])
+        error = np.concatenate([np.asarray(target) - np.asarray(pos), _orientation_error(TOOL_ORIENTATION, orn)])
+        step = jac.T @ np.linalg.solve(jac @ jac.T + _IK_DAMPING**2 * np.eye(6), error)
+        return np.clip(q[:7] + step, self._lower[:7], self._upper[:7])
+
+    def _ik_far(self, target: np.ndarray) -> np.ndarray:
+        """pybullet's iterative IK, for large moves (placing the arm at a start pose)."""
+        q = self.sim.calculate_ik(
             self.body_id,
             self.tip_link,
-            targetPosition=target.tolist(),
+            targetPosition=np.asarray(target).tolist(),
             targetOrientation=TOOL_ORIENTATION.tolist(),
-            maxNumIterations=20,
+            maxNumIterations=100,
             residualThreshold=1e-6,
         )
         return np.clip(np.asarray(q[:7]), self._lower[:7], self._upper[:7])
@@ -107,8 +134,9 @@ class PandaScraper(PyBulletRobot):
     def teleport_tcp(self, target: np.ndarray, iterations: int = 8) -> float:
         """Place the arm (without simulating) so that the TCP is at ``target``; returns the error, m."""
         self.set_joint_angles(np.concatenate([NEUTRAL_JOINTS, self._fingers_closed]))
-        for _ in range(iterations):
-            arm = self._ik(np.asarray(target))
+        for i in range(iterations):
+            # Coarse moves with pybullet's IK, then Jacobian steps to polish the last millimetre.
+            arm = self._ik_far(target) if i < iterations // 2 else self._ik(np.asarray(target))
             self.set_joint_angles(np.concatenate([arm, self._fingers_closed]))
         self.control_joints(np.concatenate([arm, self._fingers_closed]))
         self.target_tcp = np.asarray(target, dtype=np.float64)
@@ -116,19 +144,19 @@ class PandaScraper(PyBulletRobot):
 
     # -- readings ---------------------------------------------------------------------------
     def get_tcp_position(self) -> np.ndarray:
-        return np.asarray(self.sim.physics_client.getLinkState(self.body_id, self.tip_link)[0])
+        return np.asarray(self.sim.get_link_state(self.body_id, self.tip_link)[0])
 
     def get_tcp_orientation(self) -> np.ndarray:
-        return np.asarray(self.sim.physics_client.getLinkState(self.body_id, self.tip_link)[1])
+        return np.asarray(self.sim.get_link_state(self.body_id, self.tip_link)[1])
 
     def get_joint_angles(self) -> np.ndarray:
-        states = self.sim.physics_client.getJointStates(self.body_id, self.joint_indices)
+        states = self.sim.get_joint_states(self.body_id, self.joint_indices)
         return np.array([s[0] for s in states])
 
     def measure_force(self) -> np.ndarray:
         """Contact force on the scraper from everything else, N, world axes."""
         force = np.zeros(3)
-        for cp in self.sim.physics_client.getContactPoints(bodyA=self.body_id):
+        for cp in self.sim.get_contact_points(bodyA=self.body_id):
             if cp[1] == self.body_id and cp[3] in self.tool_links and cp[2] != self.body_id:
                 # contactNormalOnB points from B to A, so this is the normal force B exerts on A;
                 # pybullet reports the friction acting on B, hence the minus sign.
@@ -144,3 +172,12 @@ class PandaScraper(PyBulletRobot):
     def reset(self) -> None:
         self.set_joint_angles(np.concatenate([NEUTRAL_JOINTS, self._fingers_closed]))
         self.last_force = np.zeros(3)
+
+
+def _orientation_error(desired: np.ndarray, current: tuple[float, ...] | np.ndarray) -> np.ndarray:
+    """Rotation vector (axis * angle, world frame) that turns ``current`` into ``desired`` (x, y, z, w)."""
+    diff = pybullet.getDifferenceQuaternion(list(current), desired.tolist())
+    axis, angle = pybullet.getAxisAngleFromQuaternion(diff)
+    if angle > np.pi:
+        angle -= 2 * np.pi
+    return np.asarray(axis) * angle

@@ -8,11 +8,12 @@ from dataclasses import dataclass
 from typing import Any, Protocol
 
 import numpy as np
+import pybullet
 from panda_gym.envs.core import Task
-from panda_gym.pybullet import PyBullet
 
 from workflows.envs.config import TaskSpec, VialSpec
 from workflows.envs.powder import PowderMap
+from workflows.envs.sim import ScrapeSim
 
 VIAL_POSITION = np.array([0.0, 0.0, 0.0])  # centre of the vial's footprint on the bench
 # The vial's local +x axis faces the tool (world +y) when it has not been rotated.
@@ -48,11 +49,12 @@ class StepReport:
     powder_removed: float
 
 
-def create_vial(sim: PyBullet, spec: VialSpec, position: np.ndarray) -> int:
+def create_vial(sim: ScrapeSim, spec: VialSpec, position: np.ndarray) -> int:
     """A hollow glass tube with a floor, as one compound rigid body; its frame is the inner floor centre."""
     client = sim.physics_client
     n = spec.segments
     r, t, h = spec.inner_radius, spec.wall_thickness, spec.height
+
     # Collision walls are thicker than the glass, outwards only: a thin blade pressed hard against a
     # 1 mm box can tunnel through it, and nothing ever touches the outer skin of a vial in a rack.
     def ring(thickness: float) -> tuple[list[list[float]], list[list[float]], list[list[float]]]:
@@ -106,7 +108,7 @@ def create_vial(sim: PyBullet, spec: VialSpec, position: np.ndarray) -> int:
         basePosition=[position[0], position[1], position[2] + spec.floor_thickness + com[2]],
         baseOrientation=client.getQuaternionFromEuler([0, 0, VIAL_BASE_YAW]),
         baseInertialFramePosition=com,
-        linkMasses=[part_mass] * links,
+        linkMasses=[0.0 if spec.in_rack else part_mass] * links,
         linkCollisionShapeIndices=collision_parts[1:],
         linkVisualShapeIndices=visual_parts[1:],
         linkPositions=[[0.0, 0.0, 0.0]] * links,
@@ -136,7 +138,8 @@ class Scrape(Task):
        (train with ``copy_info_dict=True``).
     """
 
-    def __init__(self, sim: PyBullet, tool: ScraperTool, spec: TaskSpec) -> None:
+    def __init__(self, sim: ScrapeSim, tool: ScraperTool, spec: TaskSpec) -> None:
+        self.sim: ScrapeSim
         super().__init__(sim)
         self.spec = spec
         self.tool = tool
@@ -196,32 +199,32 @@ class Scrape(Task):
 
     # -- geometry ---------------------------------------------------------------------------
     def vial_centre(self) -> np.ndarray:
-        return np.asarray(self.sim.physics_client.getBasePositionAndOrientation(self.vial_id)[0])
+        return np.asarray(self.sim.get_base_pose(self.vial_id)[0])
 
     def vial_floor_centre(self) -> np.ndarray:
         return VIAL_POSITION + np.array([0.0, 0.0, self.spec.vial.floor_thickness])
 
     def to_vial_frame(self, point: np.ndarray) -> np.ndarray:
         """A world point in the vial's frame (origin at the inner floor centre, x facing the tool at rotation 0)."""
-        client = self.sim.physics_client
-        pos, orn = client.getBasePositionAndOrientation(self.vial_id)
+        pos, orn = self.sim.get_base_pose(self.vial_id)
         # The body's reported position is its centre of mass; shift back to the frame origin.
-        inv_pos, inv_orn = client.invertTransform(pos, orn)
-        local = np.asarray(client.multiplyTransforms(inv_pos, inv_orn, point.tolist(), [0, 0, 0, 1])[0])
+        inv_pos, inv_orn = pybullet.invertTransform(pos, orn)
+        local = np.asarray(pybullet.multiplyTransforms(inv_pos, inv_orn, point.tolist(), [0, 0, 0, 1])[0])
         return local + np.array([0.0, 0.0, self.spec.vial.height * _COM_HEIGHT_FRACTION])
 
     def vial_tilt(self) -> float:
         """Angle between the vial's axis and the vertical, rad."""
-        orn = self.sim.physics_client.getBasePositionAndOrientation(self.vial_id)[1]
-        axis_z = self.sim.physics_client.getMatrixFromQuaternion(orn)[8]
+        orn = self.sim.get_base_pose(self.vial_id)[1]
+        axis_z = pybullet.getMatrixFromQuaternion(orn)[8]
         return float(math.acos(max(-1.0, min(1.0, axis_z))))
 
     # -- per step ---------------------------------------------------------------------------
     def update(self, scrape: bool = True) -> StepReport:
         """Read contacts after a control step, scrape the swept powder; returns the step's facts."""
-        client = self.sim.physics_client
         wall_force = 0.0
-        for cp in client.getContactPoints(bodyA=self.vial_id, bodyB=self.tool.body_id, linkIndexB=self.tool.blade_link):
+        for cp in self.sim.get_contact_points(
+            bodyA=self.vial_id, bodyB=self.tool.body_id, linkIndexB=self.tool.blade_link
+        ):
             if abs(cp[7][2]) < _WALL_NORMAL_MAX_Z:
                 wall_force += cp[9]
         tip = self.tool.get_tcp_position()
@@ -281,11 +284,15 @@ class Scrape(Task):
         desired_goal: np.ndarray,
         info: Mapping[str, Any] | Sequence[Mapping[str, Any]] | None = None,
     ) -> np.ndarray:
+        weights = self.spec.reward
+        if isinstance(info, Mapping) and np.ndim(achieved_goal) == 1 and "r_contact" in info and "r_vial" in info:
+            # One transition (every env step): plain floats, no batch machinery.
+            d = float(np.linalg.norm(np.asarray(achieved_goal) - np.asarray(desired_goal)))
+            return np.float32(-d + weights.w0 * info["r_contact"] + weights.w1 * info["r_vial"])  # type: ignore[return-value]
         distance = np.linalg.norm(np.asarray(achieved_goal) - np.asarray(desired_goal), axis=-1)
         shape = np.shape(distance)
         r_contact = _info_terms(info, "r_contact", shape)
         r_vial = _info_terms(info, "r_vial", shape)
-        weights = self.spec.reward
         return np.asarray(-distance + weights.w0 * r_contact + weights.w1 * r_vial, dtype=np.float32)
 
 
@@ -302,7 +309,5 @@ def _info_terms(info: Any, key: str, shape: tuple[int, ...]) -> np.ndarray:
     try:
         values = np.array([item[key] for item in info], dtype=np.float64)
     except (KeyError, TypeError) as err:
-        raise ValueError(
-            f"info has no {key!r}: pass the infos returned by step() (HER: copy_info_dict=True)"
-        ) from err
+        raise ValueError(f"info has no {key!r}: pass the infos returned by step() (HER: copy_info_dict=True)") from err
     return values.reshape(shape)
