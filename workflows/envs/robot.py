@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 import pybullet
 from gymnasium import spaces
@@ -16,7 +18,8 @@ FINGER_JOINTS = np.array([9, 10])
 # Tool pointing straight down, blade faces normal to the world y axis (facing the +y wall of the vial).
 TOOL_ORIENTATION = np.array([1.0, 0.0, 0.0, 0.0])
 NEUTRAL_JOINTS = np.array([0.0, 0.41, 0.0, -1.85, 0.0, 2.26, 0.79])
-_IK_DAMPING = 1e-3
+_DAMPING_MATRIX = (1e-3) ** 2 * np.eye(6)  # damped least squares: well-posed near singularities
+_ORIGIN = [0.0, 0.0, 0.0]
 FORCE_SCALE = 10.0  # N; observed force is tanh(F / FORCE_SCALE), inside the declared bounds [-1, 1]
 
 
@@ -72,6 +75,7 @@ class PandaScraper(PyBulletRobot):
         self.target_tcp = np.zeros(3)
         self.joint_targets = np.zeros(len(self.joint_indices))
         self._joint_list = self.joint_indices.tolist()
+        self._zeros = [0.0] * len(self._joint_list)
         self._force_list = self.joint_forces.tolist()
 
     # -- commands ---------------------------------------------------------------------------
@@ -79,7 +83,10 @@ class PandaScraper(PyBulletRobot):
         action = np.clip(np.asarray(action, dtype=np.float64), -1.0, 1.0)
         # From where the TCP is, as panda-gym does: a blade held back by the wall presses with a
         # force proportional to the commanded step (about 160 N per unit action), never winding up.
-        self.command_tcp(self.get_tcp_position() + action * self.max_step)
+        pos, orn = self.sim.get_link_state(self.body_id, self.tip_link)[:2]
+        self.target_tcp = np.asarray(pos) + action * self.max_step
+        arm = self._ik(self.target_tcp, pose=(pos, orn))
+        self.control_joints(np.concatenate([arm, self._fingers_closed]))
 
     def command_tcp(self, target: np.ndarray) -> None:
         """Servo towards a TCP position (one control step's worth; callers bound the distance)."""
@@ -101,23 +108,20 @@ class PandaScraper(PyBulletRobot):
         """Hold the current joint angles: nothing moves (used while a run waits for an operator)."""
         self.control_joints(self.get_joint_angles())
 
-    def _ik(self, target: np.ndarray) -> np.ndarray:
+    def _ik(self, target: np.ndarray, pose: tuple[Any, Any] | None = None) -> np.ndarray:
         """Joint targets that put the TCP at ``target`` with the tool's fixed orientation.
 
         One damped-least-squares step on pybullet's Jacobian at the current joints: for the small
         per-step moves it is exact to a few micrometres, where ``calculateInverseKinematics`` leaves
         up to 0.5 mm on a diagonal 2.5 mm step after 20 iterations, at twice the cost.
         """
-        q = self.get_joint_angles()
-        pos, orn = self.sim.get_link_state(self.body_id, self.tip_link)[:2]
-        zeros = [0.0] * len(q)
-        jac_t, jac_r = self.sim.calculate_jacobian(
-            self.body_id, self.tip_link, [0.0, 0.0, 0.0], q.tolist(), zeros, zeros
-        )
-        jac = np.vstack([np.asarray(jac_t)[:, :7], np.asarray(jac_r)[:, :7]])
+        q = [state[0] for state in self.sim.get_joint_states(self.body_id, self._joint_list)]
+        pos, orn = pose if pose is not None else self.sim.get_link_state(self.body_id, self.tip_link)[:2]
+        jac_t, jac_r = self.sim.calculate_jacobian(self.body_id, self.tip_link, _ORIGIN, q, self._zeros, self._zeros)
+        jac = np.array(jac_t + jac_r)[:, :7]
         error = np.concatenate([np.asarray(target) - np.asarray(pos), _orientation_error(TOOL_ORIENTATION, orn)])
-        step = jac.T @ np.linalg.solve(jac @ jac.T + _IK_DAMPING**2 * np.eye(6), error)
-        return np.clip(q[:7] + step, self._lower[:7], self._upper[:7])
+        step = jac.T @ np.linalg.solve(jac @ jac.T + _DAMPING_MATRIX, error)
+        return np.clip(np.asarray(q[:7]) + step, self._lower[:7], self._upper[:7])
 
     def _ik_far(self, target: np.ndarray) -> np.ndarray:
         """pybullet's iterative IK, for large moves (placing the arm at a start pose)."""

@@ -26,6 +26,7 @@ R_VIAL = -0.1
 _WALL_NORMAL_MAX_Z = 0.7
 _MIN_COLLISION_WALL = 0.006
 _MAX_COMPOUND = 16
+_IDENTITY = (0.0, 0.0, 0.0, 1.0)
 
 
 class ScraperTool(Protocol):
@@ -74,7 +75,8 @@ def create_vial(sim: ScrapeSim, spec: VialSpec, position: np.ndarray) -> int:
 
     # pybullet caps a compound shape at 16 children: the ring is split into chunks, the first on the
     # base and the others on links held by fixed joints (one rigid body all the same).
-    collision_parts, visual_parts = [], []
+    collision_parts: list[int] = []
+    visual_parts: list[int] = []
     for thickness, parts in ((max(t, _MIN_COLLISION_WALL), collision_parts), (t, visual_parts)):
         extents, positions, orientations = ring(thickness)
         for first in range(0, len(extents), _MAX_COMPOUND):
@@ -228,22 +230,27 @@ class Scrape(Task):
             if abs(cp[7][2]) < _WALL_NORMAL_MAX_Z:
                 wall_force += cp[9]
         tip = self.tool.get_tcp_position()
-        local_tip = self.to_vial_frame(tip)
-        local_prev = self.to_vial_frame(self._prev_tip)
+        # One read of the vial's pose serves the frame change, the displacement and the tilt.
+        pos, orn = self.sim.get_base_pose(self.vial_id)
+        inv_pos, inv_orn = pybullet.invertTransform(pos, orn)
+        com_offset = self.spec.vial.height * _COM_HEIGHT_FRACTION
+        local_tip = pybullet.multiplyTransforms(inv_pos, inv_orn, tip.tolist(), _IDENTITY)[0]
+        prev_z = pybullet.multiplyTransforms(inv_pos, inv_orn, self._prev_tip.tolist(), _IDENTITY)[0][2] + com_offset
+        tip_z = local_tip[2] + com_offset
         vial = self.spec.vial
-        inside = bool(np.hypot(local_tip[0], local_tip[1]) < vial.inner_radius and 0.0 <= local_tip[2] <= vial.height)
-        contact = wall_force > 0.0
+        inside = math.hypot(local_tip[0], local_tip[1]) < vial.inner_radius and 0.0 <= tip_z <= vial.height
         removed = 0.0
         if scrape and wall_force >= self.spec.powder.contact_threshold:
             angle = math.atan2(local_tip[1], local_tip[0])
-            removed = self.powder.sweep(angle, self._blade_half_angle, local_prev[2], local_tip[2])
+            removed = self.powder.sweep(angle, self._blade_half_angle, prev_z, tip_z)
         self._prev_tip = tip
+        axis_z = pybullet.getMatrixFromQuaternion(orn)[8]
         self.last_report = StepReport(
-            wall_contact=contact,
+            wall_contact=wall_force > 0.0,
             wall_force=wall_force,
             inside=inside,
-            vial_displacement=float(np.linalg.norm(self.vial_centre() - self._vial_home)),
-            vial_tilt=self.vial_tilt(),
+            vial_displacement=math.dist(pos, self._vial_home),
+            vial_tilt=math.acos(max(-1.0, min(1.0, axis_z))),
             powder_removed=removed,
         )
         return self.last_report
