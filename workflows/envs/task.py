@@ -77,29 +77,18 @@ def create_vial(sim: ScrapeSim, spec: VialSpec, position: np.ndarray) -> int:
     # base and the others on links held by fixed joints (one rigid body all the same).
     collision_parts: list[int] = []
     visual_parts: list[int] = []
-    for thickness, parts in ((max(t, _MIN_COLLISION_WALL), collision_parts), (t, visual_parts)):
+    kinds = (
+        (max(t, _MIN_COLLISION_WALL), collision_parts, client.createCollisionShapeArray, "collision"),
+        (t, visual_parts, client.createVisualShapeArray, "visual"),
+    )
+    for thickness, parts, create, kind in kinds:
         extents, positions, orientations = ring(thickness)
         for first in range(0, len(extents), _MAX_COMPOUND):
             chunk = slice(first, first + _MAX_COMPOUND)
-            count = len(extents[chunk])
-            if parts is collision_parts:
-                parts.append(
-                    client.createCollisionShapeArray(
-                        shapeTypes=[client.GEOM_BOX] * count,
-                        halfExtents=extents[chunk],
-                        collisionFramePositions=positions[chunk],
-                        collisionFrameOrientations=orientations[chunk],
-                    )
-                )
-            else:
-                parts.append(
-                    client.createVisualShapeArray(
-                        shapeTypes=[client.GEOM_BOX] * count,
-                        halfExtents=extents[chunk],
-                        visualFramePositions=positions[chunk],
-                        visualFrameOrientations=orientations[chunk],
-                    )
-                )
+            frames = {f"{kind}FramePositions": positions[chunk], f"{kind}FrameOrientations": orientations[chunk]}
+            parts.append(
+                create(shapeTypes=[client.GEOM_BOX] * len(extents[chunk]), halfExtents=extents[chunk], **frames)
+            )
     links = len(collision_parts) - 1
     part_mass = spec.mass / len(collision_parts)
     com = [0.0, 0.0, h * _COM_HEIGHT_FRACTION]
