@@ -46,6 +46,70 @@ def _demo(args: argparse.Namespace) -> int:
     return 0
 
 
+def _train(args: argparse.Namespace) -> int:
+    """Train one seed, or an experiment over several seeds (parallel processes), into --out."""
+    import os
+    from pathlib import Path
+
+    import torch
+
+    from workflows.training.config import build_config, load_config_file, paper_curriculum
+    from workflows.training.experiment import run_experiment
+    from workflows.training.progress import ProgressPrinter
+    from workflows.training.supervision import StopFlag
+    from workflows.training.trainer import train
+
+    threads = os.environ.get("SCRAPELAB_TORCH_THREADS")
+    if threads:
+        torch.set_num_threads(int(threads))
+    config = load_config_file(Path(args.config)) if args.config else build_config(args.preset)
+    updates: dict[str, object] = {}
+    for field, value in (("algo", args.algo), ("env_id", args.env), ("steps", args.steps), ("seed", args.seed)):
+        if value is not None:
+            updates[field] = value
+    if args.eval_every or args.eval_episodes:
+        updates["eval"] = {
+            "every": args.eval_every or config.eval.every,
+            "episodes": args.eval_episodes or config.eval.episodes,
+        }
+    if updates:
+        config = config.model_validate({**config.model_dump(), **updates})
+    if args.curriculum and not config.curriculum:
+        config = config.model_validate(
+            {**config.model_dump(), "curriculum": [s.model_dump() for s in paper_curriculum(config.steps)]}
+        )
+    out = Path(args.out)
+    if args.seeds:
+        summary = run_experiment(config, list(args.seeds), out, workers=args.workers)
+        print(json.dumps({"out": str(out), "seeds": summary["seeds"], "table": summary["table"]}), flush=True)
+        return 0 if all(code == 0 for code in summary["exit_codes"].values()) else 1
+    stop = StopFlag(out / "STOP")
+    stop.install_signal_handlers()
+    result = train(config, out, reporter=ProgressPrinter(f"{config.algo.value} seed {config.seed}"), stop=stop)
+    print(json.dumps({"out": str(out), **result}), flush=True)
+    return 0
+
+
+def _evaluate(args: argparse.Namespace) -> int:
+    """Evaluate a saved policy (policy.zip) on K episodes, on its training geometry or another."""
+    from pathlib import Path
+
+    from workflows.training.envs import make_env
+    from workflows.training.evaluation import evaluate
+    from workflows.training.policy import load_policy
+
+    policy = load_policy(Path(args.model))
+    env_kwargs = dict(policy.manifest.get("env_kwargs") or {})
+    if args.env_kwargs:
+        env_kwargs.update(json.loads(args.env_kwargs))
+    env_id = args.env or policy.manifest["env_id"]
+    env = make_env(env_id, env_kwargs).env  # the policy scales observations itself
+    result = evaluate(policy.for_env(env), env, args.episodes, seed=args.seed)
+    print(json.dumps({"model": args.model, "env_id": env_id, "env_kwargs": env_kwargs, **result.as_dict()}), flush=True)
+    env.close()
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="scrapelab", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
@@ -59,6 +123,31 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument("--seed", type=int, default=0)
     demo.add_argument("--free-vial", action="store_true", help="vial free on the bench instead of in a rack")
     demo.set_defaults(func=_demo)
+
+    train = sub.add_parser("train", help="train TQC or SAC with HER (one seed, or --seeds for an experiment)")
+    train.add_argument("--algo", choices=["tqc", "sac"])
+    train.add_argument("--env", choices=["scrapelab/PandaScrape-v0", "scrapelab/PandaInsertScrape-v0"])
+    train.add_argument("--preset", default="cpu", help="hyperparameter preset of workflows/training/hyperparams.yml")
+    train.add_argument("--config", help="YAML run config (preset, hyperparams, curriculum, eval, env_kwargs)")
+    train.add_argument("--steps", type=int, help="environment steps (the whole budget without a curriculum)")
+    train.add_argument("--seed", type=int)
+    train.add_argument("--seeds", type=int, nargs="+", help="run an experiment over these seeds")
+    train.add_argument("--workers", type=int, help="parallel seeds (default: the number of cores)")
+    train.add_argument("--curriculum", action="store_true", help="use the config's curriculum, or the paper's")
+    train.add_argument("--eval-every", type=int)
+    train.add_argument("--eval-episodes", type=int)
+    train.add_argument("--out", required=True, help="run directory")
+    train.set_defaults(func=_train)
+
+    ev = sub.add_parser("evaluate", help="evaluate a saved policy.zip")
+    ev.add_argument("--model", required=True, help="path of a policy.zip")
+    ev.add_argument("--episodes", type=int, default=20)
+    ev.add_argument("--seed", type=int, default=10_000)
+    ev.add_argument("--env", choices=["scrapelab/PandaScrape-v0", "scrapelab/PandaInsertScrape-v0"])
+    ev.add_argument(
+        "--env-kwargs", help='JSON, e.g. \'{"vial": {"inner_radius": 0.009}, "scraper": {"length": 0.14}}\''
+    )
+    ev.set_defaults(func=_evaluate)
     return parser
 
 
@@ -72,6 +161,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         return int(args.func(args))
     except ValidationError as err:
         print(f"scrapelab: invalid parameters:\n{err}", file=sys.stderr)
+        return 2
+    except (ValueError, FileNotFoundError) as err:
+        print(f"scrapelab: {err}", file=sys.stderr)
         return 2
 
 

@@ -26,7 +26,7 @@ def test_tqc_with_her_trains_and_relabels_with_the_env_reward():
     # Relabelled rewards come from the env's compute_reward on the stored infos: within its range.
     rewards = samples.rewards.cpu().numpy()
     assert rewards.shape == (64, 1)
-    assert np.all(rewards <= 0.0) and np.all(rewards >= -1.5)
+    assert np.all(rewards <= 0.0) and np.all(rewards >= -15.0)  # a few cm away at most, plus penalties
     action, _ = model.predict(env.reset(seed=0)[0], deterministic=True)
     assert env.action_space.contains(action)
     env.close()

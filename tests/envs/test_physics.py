@@ -75,8 +75,10 @@ def test_moving_the_free_vial_2cm_triggers_the_vial_penalty(make_env):
     obs, reward, _, _, info = env.step(np.zeros(3, dtype=np.float32))
     assert info["vial_displacement"] > 0.02
     assert info["r_vial"] == pytest.approx(-0.1)
-    expected = -np.linalg.norm(obs["achieved_goal"] - obs["desired_goal"]) + u.spec_.reward.w0 * info["r_contact"]
-    assert reward == pytest.approx(expected + u.spec_.reward.w1 * -0.1, abs=1e-5)
+    weights = u.spec_.reward
+    distance = np.linalg.norm(obs["achieved_goal"] - obs["desired_goal"]) / weights.distance_unit
+    expected = -distance + weights.w0 * info["r_contact"]
+    assert reward == pytest.approx(expected + weights.w1 * -0.1, abs=1e-4)
 
 
 def test_vial_in_rack_does_not_move_but_a_free_one_can_be_pushed_over(make_env):

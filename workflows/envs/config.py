@@ -90,12 +90,26 @@ class PowderSpec(_Spec):
 
 
 class RewardSpec(_Spec):
-    """Weights of the paper's reward ``R = R_goal + w0 * R_contact + w1 * R_vial``."""
+    """Weights of the paper's reward ``R = R_goal + w0 * R_contact + w1 * R_vial``.
 
-    w0: Annotated[float, Field(ge=0.0, le=100.0, description="Weight of the contact penalty.")] = 0.1
+    ``R_goal = -||goal - achieved|| / distance_unit``: in a vial, the whole task spans 5 cm and the
+    tolerance is 4 mm, so in metres the goal term would be a few hundredths, far below the
+    contact penalty's 1 and below the noise of a critic; in centimetres it spans 0..5.
+    """
+
+    w0: Annotated[float, Field(ge=0.0, le=100.0, description="Weight of the contact penalty.")] = 1.0
     w1: Annotated[float, Field(ge=0.0, le=100.0, description="Weight of the vial-moved penalty.")] = 1.0
     vial_moved_threshold: Annotated[float, Field(gt=0.0, le=0.5, description="m")] = 0.02
     distance_threshold: Annotated[float, Field(gt=0.0, le=0.05, description="Goal tolerance, m.")] = 0.004
+    distance_unit: Annotated[
+        float,
+        Field(
+            gt=0.0,
+            le=1.0,
+            description="R_goal is the distance in this unit, m (0.01: centimetres, so that the goal term is "
+            "not drowned by the contact penalty at millimetre tolerances).",
+        ),
+    ] = 0.01
 
 
 Vec3 = tuple[float, float, float]

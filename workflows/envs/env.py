@@ -144,6 +144,12 @@ class ScrapeEnv(RobotTaskEnv):
         info["is_success"] = bool(self.task.is_success(observation["achieved_goal"], observation["desired_goal"], info))
         return info
 
+    def set_start_region(self, region: StartRegion | dict[str, Any]) -> None:
+        """Where the next episodes start (a curriculum widens it stage by stage)."""
+        start = region if isinstance(region, StartRegion) else StartRegion.model_validate(region)
+        self.spec_ = self.spec_.model_copy(update={"start": start})
+        self.task.spec = self.spec_
+
     # save_state / restore_state also carry the task's own state (goal, powder, vial rotation).
     def save_state(self) -> int:
         state_id = super().save_state()

@@ -121,8 +121,9 @@ class Scrape(Task):
     """Reach a target at the bottom of the vial while keeping the blade on the wall.
 
     Reward (the paper's equation): ``R = R_goal + w0 * R_contact + w1 * R_vial`` with
-    ``R_goal = -||goal - achieved||``, ``R_contact = -1`` while the TCP is inside the vial and the blade
-    does not touch the wall, ``R_vial = -0.1`` once the vial has moved more than 2 cm.
+    ``R_goal = -||goal - achieved||`` (in ``reward.distance_unit``, centimetres by default),
+    ``R_contact = -1`` while the TCP is inside the vial and the blade does not touch the wall,
+    ``R_vial = -0.1`` once the vial has moved more than 2 cm.
 
     .. warning:: ``compute_reward`` is called by HER on relabelled batches from the past, so it never
        reads the simulator: the contact and vial terms of each transition travel in its ``info``
@@ -283,9 +284,11 @@ class Scrape(Task):
         weights = self.spec.reward
         if isinstance(info, Mapping) and np.ndim(achieved_goal) == 1 and "r_contact" in info and "r_vial" in info:
             # One transition (every env step): plain floats, no batch machinery.
-            d = float(np.linalg.norm(np.asarray(achieved_goal) - np.asarray(desired_goal)))
+            delta = np.asarray(achieved_goal, dtype=np.float64) - np.asarray(desired_goal, dtype=np.float64)
+            d = float(np.linalg.norm(delta)) / weights.distance_unit
             return np.float32(-d + weights.w0 * info["r_contact"] + weights.w1 * info["r_vial"])  # type: ignore[return-value]
-        distance = np.linalg.norm(np.asarray(achieved_goal) - np.asarray(desired_goal), axis=-1)
+        delta = np.asarray(achieved_goal, dtype=np.float64) - np.asarray(desired_goal, dtype=np.float64)
+        distance = np.linalg.norm(delta, axis=-1) / weights.distance_unit
         shape = np.shape(distance)
         r_contact = _info_terms(info, "r_contact", shape)
         r_vial = _info_terms(info, "r_vial", shape)

@@ -1,0 +1,1 @@
+"""Training: TQC and SAC with hindsight experience replay, curricula, experiments over seeds."""

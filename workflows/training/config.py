@@ -1,0 +1,172 @@
+"""Validated training configuration: algorithm, hyperparameters (presets), curriculum and evaluation.
+
+Hyperparameter files follow rl-baselines3-zoo's layout: a YAML mapping from a name (a preset, or an
+env id) to hyperparameters. ``workflows/training/hyperparams.yml`` holds the presets ``paper`` (the
+table in the paper) and ``cpu`` (tuned for a 2-core machine without GPU).
+"""
+
+from __future__ import annotations
+
+from enum import StrEnum
+from pathlib import Path
+from typing import Annotated, Any, Literal, Self
+
+import yaml
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+
+from workflows import ENV_IDS
+from workflows.envs.config import START_INSIDE_TOP, START_OUTSIDE, StartRegion, task_spec
+
+HYPERPARAMS_FILE = Path(__file__).with_name("hyperparams.yml")
+
+
+class Algo(StrEnum):
+    tqc = "tqc"
+    sac = "sac"
+
+
+class _Model(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+
+class Hyperparams(_Model):
+    """What the algorithm is built with (stable-baselines3 / sb3-contrib names)."""
+
+    learning_rate: Annotated[float, Field(gt=0.0, le=1.0)] = 1e-3
+    buffer_size: Annotated[int, Field(ge=1_000, le=10_000_000)] = 10_000
+    batch_size: Annotated[int, Field(ge=1, le=65_536)] = 2048
+    gamma: Annotated[float, Field(gt=0.0, le=1.0)] = 0.95
+    tau: Annotated[float, Field(gt=0.0, le=1.0)] = 0.05
+    learning_starts: Annotated[int, Field(ge=0)] = 1_000
+    train_freq: Annotated[int, Field(ge=1)] = 1
+    gradient_steps: Annotated[int, Field(ge=-1)] = 1
+    net_arch: Annotated[list[Annotated[int, Field(ge=1, le=4096)]], Field(min_length=1, max_length=8)] = [
+        512,
+        512,
+        512,
+    ]
+    activation: Literal["relu", "tanh", "elu"] = "relu"
+    n_sampled_goal: Annotated[int, Field(ge=0, le=16)] = 4
+    goal_selection_strategy: Literal["future", "final", "episode"] = "future"
+    ent_coef: str | float = "auto"
+    # TQC only
+    n_quantiles: Annotated[int, Field(ge=1, le=100)] = 25
+    top_quantiles_to_drop_per_net: Annotated[int, Field(ge=0, le=100)] = 2
+    n_critics: Annotated[int, Field(ge=1, le=10)] = 2
+
+    @model_validator(mode="after")
+    def _consistent(self) -> Self:
+        if self.top_quantiles_to_drop_per_net >= self.n_quantiles:
+            raise ValueError(
+                f"top_quantiles_to_drop_per_net ({self.top_quantiles_to_drop_per_net}) must be below "
+                f"n_quantiles ({self.n_quantiles})"
+            )
+        if isinstance(self.ent_coef, str) and not self.ent_coef.startswith("auto"):
+            raise ValueError(f"ent_coef must be a number or 'auto' / 'auto_<init>', not {self.ent_coef!r}")
+        return self
+
+
+class CurriculumStage(_Model):
+    """One stage: where episodes start, and when to move on."""
+
+    name: Annotated[str, Field(min_length=1, max_length=64)]
+    start: StartRegion
+    max_steps: Annotated[int, Field(ge=1, description="Step budget of the stage.")]
+    promote_at: Annotated[
+        float | None, Field(ge=0.0, le=1.0, description="Evaluation success that ends the stage early.")
+    ] = None
+
+
+class EvalConfig(_Model):
+    every: Annotated[int, Field(ge=1, description="Evaluate every this many environment steps.")] = 2_000
+    episodes: Annotated[int, Field(ge=1, le=1_000, description="Episodes per evaluation.")] = 20
+
+
+class TrainConfig(_Model):
+    """One training run. Without ``curriculum`` it is a single stage of ``steps`` on the env's own start."""
+
+    algo: Algo = Algo.tqc
+    env_id: str = "scrapelab/PandaScrape-v0"
+    env_kwargs: dict[str, Any] = Field(default_factory=dict, description="vial, scraper, powder, reward, ...")
+    preset: str = "cpu"
+    hyperparams: Hyperparams = Field(default_factory=Hyperparams)
+    steps: Annotated[int, Field(ge=1, le=100_000_000)] = 50_000
+    curriculum: list[CurriculumStage] | None = None
+    eval: EvalConfig = Field(default_factory=EvalConfig)
+    seed: Annotated[int, Field(ge=0, le=2**31 - 1)] = 0
+    device: str = "auto"
+    checkpoint_every: Annotated[int, Field(ge=1)] = 5_000
+
+    @field_validator("env_id")
+    @classmethod
+    def _known_env(cls, value: str) -> str:
+        if value not in ENV_IDS:
+            raise ValueError(f"unknown env_id {value!r}: use one of {', '.join(ENV_IDS)}")
+        return value
+
+    @field_validator("env_kwargs")
+    @classmethod
+    def _valid_env_kwargs(cls, value: dict[str, Any]) -> dict[str, Any]:
+        if "start" in value:
+            raise ValueError("set the start region through the curriculum stages, not env_kwargs.start")
+        task_spec(**value)  # raises with the field's name if a parameter is wrong
+        return value
+
+    @field_validator("device")
+    @classmethod
+    def _valid_device(cls, value: str) -> str:
+        if value not in {"auto", "cpu", "cuda"} and not value.startswith("cuda:"):
+            raise ValueError(f"device must be auto, cpu, cuda or cuda:N, not {value!r}")
+        return value
+
+    def stages(self) -> list[CurriculumStage]:
+        """The stages to run: the curriculum, or one stage on the env's default start."""
+        if self.curriculum:
+            return self.curriculum
+        start = START_OUTSIDE if self.env_id.endswith("InsertScrape-v0") else START_INSIDE_TOP
+        return [CurriculumStage(name="main", start=start, max_steps=self.steps)]
+
+    @property
+    def total_steps(self) -> int:
+        return sum(stage.max_steps for stage in self.stages())
+
+
+def paper_curriculum(steps: int, promote_at: float = 0.9) -> list[CurriculumStage]:
+    """The paper's curriculum: one intermediate task starting at the top of the vial (inside),
+    promoted at ``promote_at`` evaluation success or after half the budget, then starts outside."""
+    first = max(steps // 2, 1)
+    return [
+        CurriculumStage(name="top_of_vial", start=START_INSIDE_TOP, max_steps=first, promote_at=promote_at),
+        CurriculumStage(name="outside", start=START_OUTSIDE, max_steps=max(steps - first, 1)),
+    ]
+
+
+def load_presets(path: Path = HYPERPARAMS_FILE) -> dict[str, dict[str, Any]]:
+    data = yaml.safe_load(path.read_text()) or {}
+    if not isinstance(data, dict):
+        raise ValueError(f"{path}: expected a mapping of preset names to hyperparameters")
+    return data
+
+
+def build_config(
+    preset: str = "cpu",
+    overrides: dict[str, Any] | None = None,
+    hyperparams_file: Path | None = None,
+) -> TrainConfig:
+    """A TrainConfig from a preset of the hyperparameter file, with fields overridden (validated)."""
+    presets = load_presets(hyperparams_file or HYPERPARAMS_FILE)
+    if preset not in presets:
+        raise ValueError(f"unknown preset {preset!r}: use one of {', '.join(sorted(presets))}")
+    entry = dict(presets[preset])
+    overrides = dict(overrides or {})
+    hyper = {**entry.pop("hyperparams", {}), **overrides.pop("hyperparams", {})}
+    return TrainConfig.model_validate({**entry, **overrides, "preset": preset, "hyperparams": hyper})
+
+
+def load_config_file(path: Path) -> TrainConfig:
+    """A run config from YAML: ``preset:`` plus any TrainConfig fields (``hyperparams:`` merged)."""
+    data = yaml.safe_load(Path(path).read_text()) or {}
+    if not isinstance(data, dict):
+        raise ValueError(f"{path}: expected a mapping of config fields")
+    preset = data.pop("preset", "cpu")
+    return build_config(preset, data)

@@ -1,0 +1,182 @@
+"""Several seeds of one config, as parallel processes bounded by the cores, and their aggregate.
+
+Each seed is a full training run in ``<out>/seed_<S>`` started as its own ``scrapelab train``
+process (one torch thread each), so a crash or a kill of one seed leaves the others running.
+The aggregate is the mean and standard error of evaluation success over steps (``curve.png``,
+``aggregate.json``) and a summary table (``summary.md``): final success, and the steps and
+wall-clock at which each seed first reached 90 % success.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import yaml
+
+from workflows.training.artifacts import atomic_write_text, read_jsonl
+from workflows.training.config import TrainConfig
+
+TARGET_SUCCESS = 0.9
+
+
+def run_experiment(
+    config: TrainConfig, seeds: list[int], out_dir: Path, workers: int | None = None, quiet: bool = True
+) -> dict[str, Any]:
+    """Train every seed (at most ``workers`` at once, default: the number of cores) and aggregate."""
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    workers = max(1, min(workers or os.cpu_count() or 1, len(seeds)))
+    pending = list(seeds)
+    running: dict[int, subprocess.Popen[bytes]] = {}
+    codes: dict[int, int] = {}
+    stop_file = out_dir / "STOP"
+
+    def forward_stop(signum: int, _frame: Any) -> None:
+        stop_file.touch()
+
+    previous = signal.signal(signal.SIGTERM, forward_stop)
+    try:
+        while pending or running:
+            while pending and len(running) < workers and not stop_file.exists():
+                seed = pending.pop(0)
+                running[seed] = _start_seed(config, seed, out_dir / f"seed_{seed}", quiet)
+            if stop_file.exists():
+                pending.clear()
+                for seed in running:
+                    (out_dir / f"seed_{seed}" / "STOP").touch()
+            for seed, process in list(running.items()):
+                code = process.poll()
+                if code is not None:
+                    codes[seed] = code
+                    del running[seed]
+            time.sleep(0.2)
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+    summary = aggregate([out_dir / f"seed_{s}" for s in seeds], out_dir, title=_title(config))
+    summary["exit_codes"] = {str(k): v for k, v in sorted(codes.items())}
+    atomic_write_text(out_dir / "aggregate.json", json.dumps(summary, indent=2))
+    return summary
+
+
+def _title(config: TrainConfig) -> str:
+    curriculum = " + curriculum" if config.curriculum else ""
+    return f"{config.algo.value.upper()} + HER on {config.env_id}{curriculum} ({config.preset} preset)"
+
+
+def _start_seed(config: TrainConfig, seed: int, run_dir: Path, quiet: bool) -> subprocess.Popen[bytes]:
+    run_dir.mkdir(parents=True, exist_ok=True)
+    seed_config = run_dir / "requested_config.yaml"
+    seed_config.write_text(yaml.safe_dump(json.loads(config.model_copy(update={"seed": seed}).model_dump_json())))
+    env = {**os.environ, "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1", "SCRAPELAB_TORCH_THREADS": "1"}
+    log = open(run_dir / "train.log", "wb")  # noqa: SIM115  (the child writes to it; closed with the process)
+    return subprocess.Popen(
+        [sys.executable, "-m", "scrapelab.cli", "train", "--config", str(seed_config), "--out", str(run_dir)],
+        stdout=log,
+        stderr=subprocess.STDOUT if quiet else None,
+        env=env,
+    )
+
+
+def first_reaching(records: list[dict[str, Any]], target: float = TARGET_SUCCESS) -> dict[str, Any] | None:
+    for record in records:
+        if record["success_rate"] >= target:
+            return record
+    return None
+
+
+def aggregate(run_dirs: list[Path], out_dir: Path, title: str = "") -> dict[str, Any]:
+    """Mean and standard error of success over steps, the plot, and the summary table."""
+    per_seed = {}
+    for run_dir in run_dirs:
+        evals = [r for r in read_jsonl(run_dir / "metrics.jsonl") if r.get("type") == "eval"]
+        if evals:
+            per_seed[run_dir.name] = evals
+    if not per_seed:
+        return {"title": title, "seeds": 0, "curve": [], "table": []}
+    grid = sorted({r["steps"] for evals in per_seed.values() for r in evals})
+    curve = []
+    for step in grid:
+        # Each seed's latest evaluation at or before this step (seeds evaluate on the same grid).
+        values = []
+        for evals in per_seed.values():
+            past = [r["success_rate"] for r in evals if r["steps"] <= step]
+            if past:
+                values.append(past[-1])
+        mean = float(np.mean(values))
+        stderr = float(np.std(values, ddof=1) / math.sqrt(len(values))) if len(values) > 1 else 0.0
+        curve.append({"steps": step, "mean": mean, "stderr": stderr, "n": len(values)})
+    table = []
+    for name, evals in sorted(per_seed.items()):
+        hit = first_reaching(evals)
+        table.append(
+            {
+                "seed": name,
+                "final_success": evals[-1]["success_rate"],
+                "best_success": max(r["success_rate"] for r in evals),
+                "steps_to_90": hit["steps"] if hit else None,
+                "wall_s_to_90": hit["wall_s"] if hit else None,
+                "steps": evals[-1]["steps"],
+            }
+        )
+    summary = {"title": title, "seeds": len(per_seed), "curve": curve, "table": table}
+    _plot(per_seed, curve, out_dir / "curve.png", title)
+    atomic_write_text(out_dir / "summary.md", summary_markdown(summary))
+    return summary
+
+
+def summary_markdown(summary: dict[str, Any]) -> str:
+    finals = [row["final_success"] for row in summary["table"]]
+    mean = float(np.mean(finals)) if finals else float("nan")
+    se = float(np.std(finals, ddof=1) / math.sqrt(len(finals))) if len(finals) > 1 else 0.0
+    reached = [row for row in summary["table"] if row["steps_to_90"] is not None]
+    lines = [
+        f"### {summary['title']}",
+        "",
+        f"Final success {mean:.2f} ± {se:.2f} (mean ± standard error, {len(finals)} seeds); "
+        f"{len(reached)}/{len(finals)} seeds reached 90 %.",
+        "",
+        "| seed | final success | best success | steps to 90 % | wall-clock to 90 % | steps |",
+        "| --- | --- | --- | --- | --- | --- |",
+    ]
+    for row in summary["table"]:
+        steps = row["steps_to_90"] if row["steps_to_90"] is not None else "not reached"
+        wall = f"{row['wall_s_to_90']:.0f} s" if row["wall_s_to_90"] is not None else "not reached"
+        cells = [row["seed"], f"{row['final_success']:.2f}", f"{row['best_success']:.2f}", steps, wall, row["steps"]]
+        lines.append("| " + " | ".join(str(cell) for cell in cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def _plot(per_seed: dict[str, list[dict[str, Any]]], curve: list[dict[str, Any]], path: Path, title: str) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6.4, 4.0), dpi=110)
+    for name, evals in sorted(per_seed.items()):
+        ax.plot([r["steps"] for r in evals], [r["success_rate"] for r in evals], lw=0.8, alpha=0.35, label=name)
+    steps = np.array([c["steps"] for c in curve])
+    mean = np.array([c["mean"] for c in curve])
+    se = np.array([c["stderr"] for c in curve])
+    ax.plot(steps, mean, color="black", lw=2, label="mean")
+    ax.fill_between(steps, mean - se, mean + se, color="black", alpha=0.15, label="± standard error")
+    ax.set_xlabel("environment steps")
+    ax.set_ylabel("evaluation success rate")
+    ax.set_ylim(-0.02, 1.02)
+    ax.grid(alpha=0.3)
+    ax.set_title(title, fontsize=9)
+    ax.legend(fontsize=7, loc="lower right")
+    fig.tight_layout()
+    tmp = path.with_suffix(".tmp.png")
+    fig.savefig(tmp)
+    plt.close(fig)
+    os.replace(tmp, path)

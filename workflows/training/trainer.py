@@ -1,0 +1,200 @@
+"""One training run: TQC or SAC with hindsight experience replay, stage by stage, supervised.
+
+A run directory holds ``config.yaml``, ``metrics.jsonl`` (evaluations and stage changes as they
+come), ``tb/`` (TensorBoard), ``progress.json`` (heartbeat), ``model_latest.zip``, ``model_best.zip``,
+``policy.zip`` (the policy network alone, for deployment) and ``result.json`` at the end.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import time
+from pathlib import Path
+from typing import Any
+
+import torch
+import yaml
+from sb3_contrib import TQC
+from stable_baselines3 import SAC, HerReplayBuffer
+from stable_baselines3.common.base_class import BaseAlgorithm
+from stable_baselines3.common.callbacks import BaseCallback
+
+from workflows.training.artifacts import append_jsonl, atomic_write_text, save_model_atomically
+from workflows.training.config import Algo, CurriculumStage, TrainConfig
+from workflows.training.envs import GoalScaling, make_env
+from workflows.training.evaluation import evaluate
+from workflows.training.policy import export_policy
+from workflows.training.supervision import Reporter, StopFlag, SupervisionCallback
+
+logger = logging.getLogger(__name__)
+
+ALGORITHMS: dict[Algo, type[TQC] | type[SAC]] = {Algo.tqc: TQC, Algo.sac: SAC}
+ACTIVATIONS = {"relu": torch.nn.ReLU, "tanh": torch.nn.Tanh, "elu": torch.nn.ELU}
+
+
+def build_model(config: TrainConfig, env: GoalScaling, tensorboard_dir: Path | None) -> BaseAlgorithm:
+    hp = config.hyperparams
+    policy_kwargs: dict[str, Any] = {"net_arch": list(hp.net_arch), "activation_fn": ACTIVATIONS[hp.activation]}
+    extra: dict[str, Any] = {}
+    if config.algo is Algo.tqc:
+        policy_kwargs.update(n_quantiles=hp.n_quantiles, n_critics=hp.n_critics)
+        extra["top_quantiles_to_drop_per_net"] = hp.top_quantiles_to_drop_per_net
+    return ALGORITHMS[config.algo](
+        "MultiInputPolicy",
+        env,
+        learning_rate=hp.learning_rate,
+        buffer_size=hp.buffer_size,
+        batch_size=hp.batch_size,
+        gamma=hp.gamma,
+        tau=hp.tau,
+        learning_starts=hp.learning_starts,
+        train_freq=hp.train_freq,
+        gradient_steps=hp.gradient_steps,
+        ent_coef=hp.ent_coef,
+        replay_buffer_class=HerReplayBuffer,
+        replay_buffer_kwargs={
+            "n_sampled_goal": hp.n_sampled_goal,
+            "goal_selection_strategy": hp.goal_selection_strategy,
+            # The contact and vial terms of the reward travel in info (see Scrape.compute_reward).
+            "copy_info_dict": True,
+        },
+        policy_kwargs=policy_kwargs,
+        tensorboard_log=str(tensorboard_dir) if tensorboard_dir else None,
+        seed=config.seed,
+        device=config.device,
+        verbose=0,
+        **extra,
+    )
+
+
+class EvaluationCallback(BaseCallback):
+    """Every ``every`` steps: evaluate, log (metrics.jsonl and TensorBoard), keep the best model,
+    and end the stage when its promotion threshold is reached."""
+
+    def __init__(self, run: TrainingRun) -> None:
+        super().__init__()
+        self.run = run
+        self.promoted = False
+        self._next_eval = 0
+
+    def begin_stage(self, stage: CurriculumStage, now: int) -> None:
+        self.promoted = False
+        self._next_eval = now + self.run.config.eval.every
+
+    def _on_step(self) -> bool:
+        if self.num_timesteps < self._next_eval:
+            return True
+        self._next_eval += self.run.config.eval.every
+        record = self.run.evaluate_now(self.model)
+        self.logger.record("eval/success_rate", record["success_rate"])
+        self.logger.record("eval/mean_return", record["mean_return"])
+        self.logger.record("eval/stage", self.run.stage_index)
+        self.logger.dump(self.num_timesteps)
+        threshold = self.run.current_stage.promote_at
+        if threshold is not None and record["success_rate"] >= threshold:
+            self.promoted = True
+            return False
+        return True
+
+
+class TrainingRun:
+    """Runs a TrainConfig into a run directory; ``run()`` returns the final result record."""
+
+    def __init__(
+        self, config: TrainConfig, run_dir: Path, reporter: Reporter | None = None, stop: StopFlag | None = None
+    ) -> None:
+        self.config = config
+        self.run_dir = Path(run_dir)
+        self.run_dir.mkdir(parents=True, exist_ok=True)
+        self.reporter = reporter
+        self.stop = stop or StopFlag(self.run_dir / "STOP")
+        self.stages = config.stages()
+        self.stage_index = 0
+        self.best_success = -1.0
+        self.metrics_path = self.run_dir / "metrics.jsonl"
+        self._started = time.monotonic()
+
+    @property
+    def current_stage(self) -> CurriculumStage:
+        return self.stages[self.stage_index]
+
+    def evaluate_now(self, model: BaseAlgorithm) -> dict[str, Any]:
+        result = evaluate(model, self.eval_env, self.config.eval.episodes)
+        record = {
+            "type": "eval",
+            "steps": int(model.num_timesteps),
+            "wall_s": round(time.monotonic() - self._started, 2),
+            "stage": self.current_stage.name,
+            **result.as_dict(),
+        }
+        append_jsonl(self.metrics_path, record)
+        if result.success_rate > self.best_success:
+            self.best_success = result.success_rate
+            save_model_atomically(model, self.run_dir / "model_best.zip")
+            export_policy(model, self.config, self.run_dir / "policy.zip")
+        return record
+
+    def run(self) -> dict[str, Any]:
+        config = self.config
+        atomic_write_text(self.run_dir / "config.yaml", yaml.safe_dump(json.loads(config.model_dump_json())))
+        first = self.stages[0].start
+        env = make_env(config.env_id, config.env_kwargs, first, for_training=True)
+        self.eval_env = make_env(config.env_id, config.env_kwargs, first)
+        model = build_model(config, env, self.run_dir / "tb")
+        supervision = SupervisionCallback(
+            self.run_dir,
+            self.stop,
+            total_steps=config.total_steps,
+            stage=lambda: self.current_stage.name,
+            reporter=self.reporter,
+            checkpoint_every=config.checkpoint_every,
+        )
+        evaluation = EvaluationCallback(self)
+        end_reason = "completed"
+        for index, stage in enumerate(self.stages):
+            self.stage_index = index
+            env.set_start_region(stage.start)
+            self.eval_env.set_start_region(stage.start)
+            append_jsonl(
+                self.metrics_path,
+                {"type": "stage", "steps": int(model.num_timesteps), "stage": stage.name, "index": index},
+            )
+            evaluation.begin_stage(stage, model.num_timesteps)
+            model.learn(
+                total_timesteps=stage.max_steps,
+                reset_num_timesteps=False,
+                callback=[supervision, evaluation],
+                tb_log_name="run",
+                progress_bar=False,
+            )
+            if self.stop.is_set():
+                end_reason = "stopped"
+                break
+            why = "promoted" if evaluation.promoted else "budget"
+            append_jsonl(
+                self.metrics_path,
+                {"type": "stage_end", "steps": int(model.num_timesteps), "stage": stage.name, "reason": why},
+            )
+        supervision.checkpoint()
+        if end_reason == "completed" and not (self.run_dir / "policy.zip").exists():
+            self.evaluate_now(model)
+        result = {
+            "end": end_reason,
+            "stop_reason": self.stop.reason or None,
+            "steps": int(model.num_timesteps),
+            "wall_s": round(time.monotonic() - self._started, 2),
+            "best_success": self.best_success,
+            "final_stage": self.current_stage.name,
+        }
+        atomic_write_text(self.run_dir / "result.json", json.dumps(result, indent=2))
+        supervision.beat(state=end_reason)
+        env.close()
+        self.eval_env.close()
+        return result
+
+
+def train(
+    config: TrainConfig, run_dir: Path, reporter: Reporter | None = None, stop: StopFlag | None = None
+) -> dict[str, Any]:
+    return TrainingRun(config, run_dir, reporter, stop).run()
