@@ -1,0 +1,39 @@
+"""An experiment: several seeds as parallel processes, aggregated into a curve, a plot and a table."""
+
+import json
+
+from PIL import Image
+
+from workflows.training.experiment import aggregate, run_experiment
+
+
+def test_two_seeds_in_parallel_are_aggregated(tmp_path, tiny_config):
+    summary = run_experiment(tiny_config(steps=200, eval={"every": 100, "episodes": 1}), [0, 1], tmp_path, workers=2)
+    assert summary["exit_codes"] == {"0": 0, "1": 0}
+    assert summary["seeds"] == 2
+    assert [point["steps"] for point in summary["curve"]] == [100, 200]
+    assert all(point["n"] == 2 and point["stderr"] >= 0.0 for point in summary["curve"])
+    assert [row["seed"] for row in summary["table"]] == ["seed_0", "seed_1"]
+    for seed in (0, 1):
+        assert (tmp_path / f"seed_{seed}" / "policy.zip").is_file()
+        assert json.loads((tmp_path / f"seed_{seed}" / "result.json").read_text())["end"] == "completed"
+    with Image.open(tmp_path / "curve.png") as image:
+        assert image.size[0] > 300 and image.size[1] > 200
+    table = (tmp_path / "summary.md").read_text()
+    assert "| seed_0 |" in table and "mean ± standard error" in table
+    assert json.loads((tmp_path / "aggregate.json").read_text())["seeds"] == 2
+
+
+def test_aggregate_statistics(tmp_path):
+    for name, rates in (("seed_0", [0.0, 0.5, 1.0]), ("seed_1", [0.0, 1.0, 1.0])):
+        run = tmp_path / name
+        run.mkdir()
+        lines = [
+            json.dumps({"type": "eval", "steps": 100 * (i + 1), "wall_s": 10.0 * (i + 1), "success_rate": r})
+            for i, r in enumerate(rates)
+        ]
+        (run / "metrics.jsonl").write_text("\n".join(lines) + "\n")
+    summary = aggregate([tmp_path / "seed_0", tmp_path / "seed_1"], tmp_path, title="t")
+    assert [round(p["mean"], 3) for p in summary["curve"]] == [0.0, 0.75, 1.0]
+    assert round(summary["curve"][1]["stderr"], 3) == 0.25
+    assert [(row["steps_to_90"], row["wall_s_to_90"]) for row in summary["table"]] == [(300, 30.0), (200, 20.0)]

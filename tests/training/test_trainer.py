@@ -1,0 +1,173 @@
+"""Short real training runs: artifacts, round trip, curriculum, stop and kill."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+from sb3_contrib import TQC
+
+from workflows.envs.config import START_INSIDE_TOP, START_OUTSIDE
+from workflows.training.artifacts import read_jsonl
+from workflows.training.envs import make_env
+from workflows.training.evaluation import evaluate
+from workflows.training.policy import load_policy
+from workflows.training.trainer import train
+
+
+def test_short_run_produces_every_artifact(tmp_path, tiny_config):
+    result = train(tiny_config(), tmp_path)
+    assert result["end"] == "completed" and result["steps"] == 300
+    for name in (
+        "config.yaml",
+        "metrics.jsonl",
+        "model_latest.zip",
+        "model_best.zip",
+        "policy.zip",
+        "progress.json",
+        "result.json",
+    ):
+        assert (tmp_path / name).is_file(), name
+    assert list((tmp_path / "tb").rglob("events.out.tfevents.*"))
+    evals = [r for r in read_jsonl(tmp_path / "metrics.jsonl") if r["type"] == "eval"]
+    assert [r["steps"] for r in evals] == [150, 300]
+    assert all(0.0 <= r["success_rate"] <= 1.0 and r["episodes"] == 2 for r in evals)
+    progress = json.loads((tmp_path / "progress.json").read_text())
+    assert progress["state"] == "completed" and progress["steps"] == 300 and progress["stage"] == "main"
+    assert yaml.safe_load((tmp_path / "config.yaml").read_text())["hyperparams"]["net_arch"] == [32, 32]
+    assert (tmp_path / "policy.zip").stat().st_size < 5 * 1024 * 1024
+
+
+def test_saved_policy_reproduces_its_evaluation_and_runs_on_other_geometry(tmp_path, tiny_config):
+    train(tiny_config(seed=3), tmp_path)
+    evals = [r for r in read_jsonl(tmp_path / "metrics.jsonl") if r["type"] == "eval"]
+    best = max(evals, key=lambda r: r["success_rate"])  # first eval reaching the best: what policy.zip holds
+    policy = load_policy(tmp_path / "policy.zip")
+    assert policy.manifest["algo"] == "tqc"
+    env = make_env("scrapelab/PandaScrape-v0").env
+    again = evaluate(policy.for_env(env), env, episodes=2)
+    # pybullet's restored state leaves the joint motors' warm start out, so replays agree to ~0.1 %.
+    assert again.mean_return == pytest.approx(best["mean_return"], rel=1e-2)
+    assert again.success_rate == best["success_rate"]
+    checkpoint = load_policy(tmp_path / "model_best.zip")
+    from_checkpoint = evaluate(checkpoint.for_env(env), env, episodes=2)
+    assert from_checkpoint.mean_return == pytest.approx(best["mean_return"], rel=1e-2)
+    other = make_env(
+        "scrapelab/PandaScrape-v0", {"vial": {"inner_radius": 0.01, "height": 0.05}, "scraper": {"length": 0.14}}
+    ).env
+    result = evaluate(policy.for_env(other), other, episodes=2)
+    assert result.episodes == 2 and np.isfinite(result.mean_return)
+
+
+def test_curriculum_promotes_on_success_threshold_and_on_budget(tmp_path, tiny_config):
+    stages = [
+        {"name": "top", "start": START_INSIDE_TOP.model_dump(), "max_steps": 10_000, "promote_at": 0.0},
+        {"name": "outside", "start": START_OUTSIDE.model_dump(), "max_steps": 150},
+    ]
+    result = train(tiny_config(curriculum=stages), tmp_path)
+    records = read_jsonl(tmp_path / "metrics.jsonl")
+    ends = [r for r in records if r["type"] == "stage_end"]
+    assert [(e["stage"], e["reason"], e["steps"]) for e in ends] == [
+        ("top", "promoted", 150),
+        ("outside", "budget", 300),
+    ]
+    evals = [r for r in records if r["type"] == "eval"]
+    assert [r["stage"] for r in evals] == ["top", "outside"]
+    assert result["steps"] == 300 and result["final_stage"] == "outside"
+
+
+def _start_cli_run(tmp_path: Path, steps: int = 100_000) -> subprocess.Popen[str]:
+    config = tmp_path / "run.yml"
+    config.write_text(
+        yaml.safe_dump(
+            {
+                "preset": "cpu",
+                "steps": steps,
+                "hyperparams": {"learning_starts": 50, "batch_size": 16, "net_arch": [16, 16]},
+                "eval": {"every": 100_000, "episodes": 1},
+                "checkpoint_every": 100_000,
+                "device": "cpu",
+            }
+        )
+    )
+    return subprocess.Popen(
+        [sys.executable, "-m", "scrapelab.cli", "train", "--config", str(config), "--out", str(tmp_path / "run")],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+
+
+def _wait_for_steps(run_dir: Path, steps: int, timeout: float = 120.0) -> None:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        try:
+            if json.loads((run_dir / "progress.json").read_text())["steps"] >= steps:
+                return
+        except (FileNotFoundError, json.JSONDecodeError):
+            pass
+        time.sleep(0.2)
+    raise AssertionError(f"the run did not reach {steps} steps in {timeout} s")
+
+
+@pytest.mark.parametrize("how", ["sigterm", "stop_file"])
+def test_stop_request_ends_the_run_with_a_loadable_checkpoint(tmp_path, how):
+    process = _start_cli_run(tmp_path)
+    run_dir = tmp_path / "run"
+    try:
+        _wait_for_steps(run_dir, 120)
+        asked = time.monotonic()
+        if how == "sigterm":
+            process.send_signal(signal.SIGTERM)
+        else:
+            (run_dir / "STOP").touch()
+        process.wait(timeout=30)
+        took = time.monotonic() - asked
+    finally:
+        process.kill()
+    assert process.returncode == 0, process.stderr.read() if process.stderr else ""
+    assert took < 15
+    result = json.loads((run_dir / "result.json").read_text())
+    assert result["end"] == "stopped" and result["steps"] < 100_000
+    assert result["stop_reason"] == ("signal SIGTERM" if how == "sigterm" else "stop requested")
+    policy = load_policy(run_dir / "model_latest.zip")
+    assert policy.manifest["steps"] == result["steps"]
+    assert json.loads((run_dir / "progress.json").read_text())["state"] == "stopped"
+
+
+SAVER = """
+import sys, gymnasium as gym
+from pathlib import Path
+from sb3_contrib import TQC
+from stable_baselines3 import HerReplayBuffer
+from workflows.training.artifacts import save_model_atomically
+from workflows.training.envs import make_env
+env = make_env("scrapelab/PandaScrape-v0")
+model = TQC("MultiInputPolicy", env, replay_buffer_class=HerReplayBuffer,
+            replay_buffer_kwargs={"copy_info_dict": True}, policy_kwargs={"net_arch": [256, 256]}, device="cpu")
+target = Path(sys.argv[1])
+save_model_atomically(model, target)
+print("ready", flush=True)
+while True:
+    save_model_atomically(model, target)
+"""
+
+
+def test_sigkill_during_a_save_still_leaves_a_loadable_model(tmp_path):
+    target = tmp_path / "model_latest.zip"
+    rng = np.random.default_rng(0)
+    env = make_env("scrapelab/PandaScrape-v0")
+    for _ in range(4):
+        process = subprocess.Popen([sys.executable, "-c", SAVER, str(target)], stdout=subprocess.PIPE, text=True)
+        assert process.stdout is not None and process.stdout.readline().strip() == "ready"
+        time.sleep(float(rng.uniform(0.05, 0.6)))  # somewhere in the middle of a save, most likely
+        os.kill(process.pid, signal.SIGKILL)
+        process.wait()
+        model = TQC.load(target, env=env, device="cpu")
+        assert model.policy is not None
