@@ -67,19 +67,20 @@ def test_saved_policy_reproduces_its_evaluation_and_runs_on_other_geometry(tmp_p
 
 def test_curriculum_promotes_on_success_threshold_and_on_budget(tmp_path, tiny_config):
     stages = [
-        {"name": "top", "start": START_INSIDE_TOP.model_dump(), "max_steps": 10_000, "promote_at": 0.0},
+        {"name": "top", "start": START_INSIDE_TOP.model_dump(), "max_steps": 300, "promote_at": 0.0},
         {"name": "outside", "start": START_OUTSIDE.model_dump(), "max_steps": 150},
     ]
     result = train(tiny_config(curriculum=stages), tmp_path)
     records = read_jsonl(tmp_path / "metrics.jsonl")
-    ends = [r for r in records if r["type"] == "stage_end"]
-    assert [(e["stage"], e["reason"], e["steps"]) for e in ends] == [
-        ("top", "promoted", 150),
-        ("outside", "budget", 300),
-    ]
-    evals = [r for r in records if r["type"] == "eval"]
-    assert [r["stage"] for r in evals] == ["top", "outside"]
-    assert result["steps"] == 300 and result["final_stage"] == "outside"
+    ends = [(r["stage"], r["reason"], r["steps"]) for r in records if r["type"] == "stage_end"]
+    # The first stage promotes at its first evaluation; the second gets its own 150 steps plus the
+    # 150 the first left unused, so the run spends its whole budget.
+    assert ends == [("top", "promoted", 150), ("outside", "budget", 450)]
+    starts = [(r["stage"], r["steps"]) for r in records if r["type"] == "stage"]
+    assert starts == [("top", 0), ("outside", 150)]
+    evals = [r["stage"] for r in records if r["type"] == "eval"]
+    assert evals == ["top", "outside", "outside"]
+    assert result["steps"] == 450 and result["final_stage"] == "outside"
 
 
 def _start_cli_run(tmp_path: Path, steps: int = 100_000) -> subprocess.Popen[str]:

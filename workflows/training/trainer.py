@@ -152,6 +152,7 @@ class TrainingRun:
         )
         evaluation = EvaluationCallback(self)
         end_reason = "completed"
+        carried = 0  # budget a stage promoted early did not use goes to the next one
         for index, stage in enumerate(self.stages):
             self.stage_index = index
             env.set_start_region(stage.start)
@@ -161,8 +162,10 @@ class TrainingRun:
                 {"type": "stage", "steps": int(model.num_timesteps), "stage": stage.name, "index": index},
             )
             evaluation.begin_stage(stage, model.num_timesteps)
+            budget = stage.max_steps + carried
+            began = model.num_timesteps
             model.learn(
-                total_timesteps=stage.max_steps,
+                total_timesteps=budget,
                 reset_num_timesteps=False,
                 callback=[supervision, evaluation],
                 tb_log_name="run",
@@ -171,6 +174,7 @@ class TrainingRun:
             if self.stop.is_set():
                 end_reason = "stopped"
                 break
+            carried = max(budget - (model.num_timesteps - began), 0)
             why = "promoted" if evaluation.promoted else "budget"
             append_jsonl(
                 self.metrics_path,
