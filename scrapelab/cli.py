@@ -96,9 +96,9 @@ def _evaluate(args: argparse.Namespace) -> int:
 
     from workflows.training.envs import make_env
     from workflows.training.evaluation import evaluate
-    from workflows.training.policy import load_policy
+    from workflows.training.policy import DEFAULT_POLICY, load_policy
 
-    policy = load_policy(Path(args.model))
+    policy = load_policy(DEFAULT_POLICY if args.model == "default" else Path(args.model))
     env_kwargs = dict(policy.manifest.get("env_kwargs") or {})
     if args.env_kwargs:
         env_kwargs.update(json.loads(args.env_kwargs))
@@ -140,7 +140,7 @@ def build_parser() -> argparse.ArgumentParser:
     train.set_defaults(func=_train)
 
     ev = sub.add_parser("evaluate", help="evaluate a saved policy.zip")
-    ev.add_argument("--model", required=True, help="path of a policy.zip")
+    ev.add_argument("--model", required=True, help="a policy.zip or a run's model_*.zip, or 'default' (shipped)")
     ev.add_argument("--episodes", type=int, default=20)
     ev.add_argument("--seed", type=int, default=10_000)
     ev.add_argument("--env", choices=["scrapelab/PandaScrape-v0", "scrapelab/PandaInsertScrape-v0"])

@@ -29,6 +29,7 @@ from workflows.training.config import Algo, TrainConfig
 from workflows.training.envs import POSITION_SCALE, agent_origin, make_env, to_agent_observation
 
 FORMAT = "scrapelab-policy/1"
+DEFAULT_POLICY = Path(__file__).resolve().parents[1] / "policies" / "tqc_panda_scrape_v0.zip"
 _POLICY_CLASSES = {Algo.tqc: TQC.policy_aliases["MultiInputPolicy"], Algo.sac: SAC.policy_aliases["MultiInputPolicy"]}
 
 
