@@ -24,7 +24,8 @@ def test_presets_file_has_paper_and_cpu():
 def test_yaml_config_file_overrides_the_preset(tmp_path):
     path = tmp_path / "run.yml"
     path.write_text(
-        "preset: paper\nalgo: sac\nsteps: 1234\nhyperparams:\n  batch_size: 64\nenv_kwargs:\n  vial:\n    in_rack: false\n"
+        "preset: paper\nalgo: sac\nsteps: 1234\nhyperparams:\n  batch_size: 64\n"
+        "env_kwargs:\n  vial:\n    in_rack: false\n"
     )
     config = load_config_file(path)
     assert config.algo.value == "sac" and config.steps == 1234
