@@ -17,7 +17,7 @@ class ProgressPrinter:
         self.label = label
         self.every = every
         self._bar: tqdm | None = None
-        self._last = 0.0
+        self._last = float("-inf")  # the first report is always printed
         self.tty = bool(getattr(self.stream, "isatty", lambda: False)())
 
     def __call__(self, report: dict[str, Any]) -> None:

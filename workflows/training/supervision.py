@@ -29,7 +29,7 @@ class StopFlag:
         self._event = threading.Event()
         self.stop_file = stop_file
         self.reason = ""
-        self._last_check = 0.0
+        self._last_check = float("-inf")
 
     def set(self, reason: str) -> None:
         self.reason = self.reason or reason
@@ -78,7 +78,7 @@ class SupervisionCallback(BaseCallback):
         self.heartbeat_every = heartbeat_every
         self._started = time.monotonic()
         self._start_steps = 0
-        self._last_beat = 0.0
+        self._last_beat = float("-inf")
         self._last_checkpoint = 0
 
     def _on_training_start(self) -> None:
