@@ -124,7 +124,8 @@ def test_same_seed_same_trajectory(make_env):
     b, goal_b = _rollout(second, seed=7)
     np.testing.assert_array_equal(a, b)
     np.testing.assert_array_equal(goal_a, goal_b)
-    _rollout(first, seed=3)  # an unrelated episode in between changes nothing
+    _rollout(first, seed=3)  # unrelated episodes in between change nothing,
+    run_scripted(first, seed=4)  # not even one that ends pressed against the wall
     c, _ = _rollout(first, seed=7)
     np.testing.assert_array_equal(a, c)
     _, goal_d = _rollout(first, seed=8)

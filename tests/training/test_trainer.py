@@ -52,12 +52,11 @@ def test_saved_policy_reproduces_its_evaluation_and_runs_on_other_geometry(tmp_p
     assert policy.manifest["algo"] == "tqc"
     env = make_env("scrapelab/PandaScrape-v0").env
     again = evaluate(policy.for_env(env), env, episodes=2)
-    # pybullet's restored state leaves the joint motors' warm start out, so replays agree to ~0.1 %.
-    assert again.mean_return == pytest.approx(best["mean_return"], rel=1e-2)
+    assert again.mean_return == pytest.approx(best["mean_return"], rel=1e-6)
     assert again.success_rate == best["success_rate"]
     checkpoint = load_policy(tmp_path / "model_best.zip")
     from_checkpoint = evaluate(checkpoint.for_env(env), env, episodes=2)
-    assert from_checkpoint.mean_return == pytest.approx(best["mean_return"], rel=1e-2)
+    assert from_checkpoint.mean_return == pytest.approx(best["mean_return"], rel=1e-5)
     other = make_env(
         "scrapelab/PandaScrape-v0", {"vial": {"inner_radius": 0.01, "height": 0.05}, "scraper": {"length": 0.14}}
     ).env

@@ -122,6 +122,9 @@ class ScrapeEnv(RobotTaskEnv):
             self.robot.reset()
             self.task.reset(keep_powder=bool(options.get("keep_powder", False)))
             self.robot.teleport_tcp(self.task.start_position)
+            # Contact points are those of the last simulated step, which restoreState leaves as they
+            # were: recompute them for this pose, or the first force reading is the previous episode's.
+            self.sim.physics_client.performCollisionDetection()
             self.task.begin_episode()
             self.task.update(scrape=False)
         observation = self._get_obs()
