@@ -110,6 +110,80 @@ def _evaluate(args: argparse.Namespace) -> int:
     return 0
 
 
+def _scrape(args: argparse.Namespace) -> int:
+    """A full scraping run in simulation; JSON-lines protocol with --protocol, for people otherwise."""
+    from pathlib import Path
+
+    from workflows.scraping.params import ScrapeParams
+    from workflows.scraping.protocol import CommandQueue, json_lines_sink, read_commands
+    from workflows.scraping.runner import run_scrape
+
+    raw: dict[str, object] = json.loads(args.params) if args.params else {}
+    raw.update(policy=args.policy, regions=args.regions, passes=args.passes, seed=args.seed)
+    raw["force_limit_n"] = args.force_limit
+    raw["region_selection"] = args.select
+    raw.setdefault("powder", {})
+    raw["powder"] = {**raw["powder"], "profile": args.powder}  # type: ignore[dict-item]
+    if args.free_vial:
+        raw["vial"] = {**raw.get("vial", {}), "in_rack": False}  # type: ignore[dict-item]
+    faults = []
+    for spec in args.stuck or []:
+        region, _, pass_index = spec.partition(":")
+        if not (region.isdigit() and pass_index.isdigit()):
+            raise ValueError(f"--stuck takes REGION:PASS (numbers from 0), not {spec!r}")
+        faults.append({"region": int(region), "pass": int(pass_index)})
+    raw["faults"] = faults
+    params = ScrapeParams.model_validate(raw)
+    commands = CommandQueue()
+    if args.protocol:
+        sink = json_lines_sink(sys.stdout)
+        read_commands(sys.stdin, commands, on_error=sink)
+    else:
+        sink = _human_sink(commands, interactive=sys.stdin.isatty())
+    summary = run_scrape(params, out_dir=Path(args.out), sink=sink, commands=commands)
+    if not args.protocol:
+        print(
+            f"{summary['state']}: {summary['reason']}; powder recovered {summary['powder_recovered']:.1%}, "
+            f"{summary['passes_done']} passes in {summary['duration_s']:.1f} s "
+            f"(real-time factor {summary['real_time_factor']}); summary in {Path(args.out) / 'summary.json'}"
+        )
+    return 0 if summary["state"] == "succeeded" else 1
+
+
+def _human_sink(commands: object, interactive: bool):  # type: ignore[no-untyped-def]
+    """Progress lines for a person; when the run needs attention, ask reset/abort at the terminal."""
+    from workflows.scraping.protocol import CommandQueue
+
+    assert isinstance(commands, CommandQueue)
+
+    def ask() -> None:
+        while True:
+            answer = input("The scraper is stuck. Free it by hand, then type reset (or abort): ").strip().lower()
+            if answer in ("reset", "abort"):
+                commands.put(answer, by="terminal")
+                return
+
+    def sink(msg: dict) -> None:  # type: ignore[type-arg]
+        if msg["type"] == "progress" and msg["pass"] == 0:
+            print(
+                f"region {msg['region'] + 1} of {msg['regions']}: powder recovered {msg['powder_recovered']:.1%}",
+                flush=True,
+            )
+        elif msg["type"] == "event" and msg["kind"] not in ("tool_taken", "tool_returned", "vial_rotated"):
+            print(f"  {msg['kind']}: {msg['message']}", flush=True)
+        elif msg["type"] == "state" and msg["state"] == "needs_attention":
+            print(f"NEEDS ATTENTION: {msg['reason']}", flush=True)
+            if interactive:
+                import threading
+
+                threading.Thread(target=ask, daemon=True).start()
+            else:
+                print("(not a terminal: aborting; use --protocol to send reset from a supervisor)", flush=True)
+                commands.put("abort", by="cli")
+
+    return sink
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="scrapelab", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
@@ -148,6 +222,21 @@ def build_parser() -> argparse.ArgumentParser:
         "--env-kwargs", help='JSON, e.g. \'{"vial": {"inner_radius": 0.009}, "scraper": {"length": 0.14}}\''
     )
     ev.set_defaults(func=_evaluate)
+
+    sc = sub.add_parser("scrape", help="run the full scraping procedure in simulation")
+    sc.add_argument("--policy", default="default", help="default (shipped TQC), scripted, or a policy.zip")
+    sc.add_argument("--regions", type=int, default=24)
+    sc.add_argument("--passes", type=int, default=5)
+    sc.add_argument("--force-limit", type=float, default=20.0, help="|Fz| limit, N")
+    sc.add_argument("--select", choices=["all", "powder"], default="all", help="all regions, or those with powder")
+    sc.add_argument("--powder", choices=["full", "one_side", "patches"], default="full")
+    sc.add_argument("--free-vial", action="store_true", help="vial free on the bench instead of in a rack")
+    sc.add_argument("--stuck", action="append", metavar="REGION:PASS", help="simulate a stuck scraper there")
+    sc.add_argument("--seed", type=int, default=0)
+    sc.add_argument("--params", help="more parameters as JSON (vial, scraper, powder, total_force_limit_n, ...)")
+    sc.add_argument("--protocol", action="store_true", help="JSON-lines messages on stdout, commands on stdin")
+    sc.add_argument("--out", required=True)
+    sc.set_defaults(func=_scrape)
     return parser
 
 

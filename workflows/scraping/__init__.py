@@ -1,0 +1,1 @@
+"""Scraping runs: the full vial-scraping procedure behind a robot interface."""

@@ -1,0 +1,414 @@
+"""The autonomous vial-scraping procedure of the paper, with force safety and the stuck scraper.
+
+For each selected region of the wall: take the scraper, run ``passes`` passes (each from the start
+pose to a goal at the bottom of the vial, one 50-step episode, then back to the start pose), put the
+scraper back, turn the vial by one region. A force over the limit cuts the pass and retreats in the
+same control step. A retreat the tool cannot follow (jammed) for ``stuck_timeout_s`` puts the run in
+``needs_attention``: the robot holds still until an operator sends ``reset`` (freed by hand: re-home,
+redo the interrupted pass) or ``abort``. A toppled vial fails the run.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import asdict, dataclass, field
+from enum import StrEnum
+from typing import Any, Protocol
+
+import numpy as np
+
+from workflows.scraping.params import RegionSelection, ScrapeParams
+from workflows.scraping.protocol import CommandQueue, Sink, message
+from workflows.scraping.robot import Feedback, ScrapingRobot
+
+PASS_STEPS = 50
+RETREAT_STEPS = 80
+AT_START = 0.003  # m: the retreat is done within this distance of the start pose
+FOLLOW = 0.0003  # m per control step: less than this while retreating is "not following"
+
+
+class RunState(StrEnum):
+    starting = "starting"
+    taking_tool = "taking_tool"
+    scraping = "scraping"
+    retreating = "retreating"
+    returning_tool = "returning_tool"
+    rotating = "rotating"
+    needs_attention = "needs_attention"
+    succeeded = "succeeded"
+    failed = "failed"
+    aborted = "aborted"
+
+
+TERMINAL = {RunState.succeeded, RunState.failed, RunState.aborted}
+
+
+class Policy(Protocol):
+    def predict(
+        self, observation: Any, state: Any = None, episode_start: Any = None, deterministic: bool = True
+    ) -> tuple[np.ndarray, Any]: ...
+
+
+@dataclass
+class PassResult:
+    region: int
+    pass_index: int
+    reached_goal: bool
+    steps: int
+    contact_ratio: float
+    peak_force_n: float
+    peak_fz_n: float
+    powder_removed: float
+    cut_by: str | None = None
+    resumed_after_reset: bool = False
+
+
+@dataclass
+class _Outcome:
+    """How a pass or a retreat ended, when not normally."""
+
+    end: str | None = None  # "aborted", "failed", "reset"
+    reason: str = ""
+
+
+@dataclass
+class RunRecord:
+    passes: list[PassResult] = field(default_factory=list)
+    events: list[dict[str, Any]] = field(default_factory=list)
+    skipped_regions: list[int] = field(default_factory=list)
+
+
+class ScrapingRun:
+    """Drives a :class:`ScrapingRobot` through the procedure; talks the protocol of ``protocol.py``."""
+
+    def __init__(
+        self,
+        params: ScrapeParams,
+        robot: ScrapingRobot,
+        policy: Policy,
+        sink: Sink | None = None,
+        commands: CommandQueue | None = None,
+        telemetry_every: int = 1,
+    ) -> None:
+        self.params = params
+        self.robot = robot
+        self.policy = policy
+        self.sink = sink or (lambda _msg: None)
+        self.commands = commands or CommandQueue()
+        self.telemetry_every = telemetry_every
+        self.state = RunState.starting
+        self.reason = ""
+        self.record = RunRecord()
+        self.region = 0
+        self.pass_index = 0
+        self._fired_faults: set[tuple[int, int]] = set()
+        self._step_count = 0
+        self._started = time.monotonic()
+
+    # -- messages ---------------------------------------------------------------------------------
+    def _set_state(self, state: RunState, reason: str = "") -> None:
+        self.state = state
+        self.reason = reason
+        self.sink(message("state", state=state.value, reason=reason, region=self.region, **{"pass": self.pass_index}))
+
+    def _event(self, kind: str, text: str, **fields: Any) -> None:
+        event = {
+            "kind": kind,
+            "message": text,
+            "region": self.region,
+            "pass": self.pass_index,
+            "sim_time": round(self._step_count * self.robot.control_period, 3),
+            "wall_time": time.time(),
+            **fields,
+        }
+        self.record.events.append(event)
+        self.sink(message("event", **event))
+
+    def _progress(self) -> None:
+        self.sink(
+            message(
+                "progress",
+                region=self.region,
+                regions=self.params.regions,
+                passes=self.params.passes,
+                powder_recovered=self.powder_recovered(),
+                **{"pass": self.pass_index},
+            )
+        )
+
+    def _telemetry(self, fb: Feedback) -> None:
+        self._step_count += 1
+        if self._step_count % self.telemetry_every:
+            return
+        self.sink(
+            message(
+                "telemetry",
+                step=self._step_count,
+                sim_time=round(self._step_count * self.robot.control_period, 3),
+                joints=[round(float(q), 5) for q in fb.joint_angles],
+                tcp=[round(float(x), 6) for x in fb.tcp],
+                force=[round(float(f), 3) for f in fb.force],
+                contact=fb.wall_contact,
+                region=self.region,
+                **{"pass": self.pass_index},
+            )
+        )
+
+    def powder_recovered(self) -> float:
+        initial = float(self.robot.initial_powder().sum())
+        return 1.0 - float(self.robot.powder_map().sum()) / initial if initial > 0 else 0.0
+
+    # -- the procedure ----------------------------------------------------------------------------
+    def run(self) -> dict[str, Any]:
+        self._started = time.monotonic()
+        self._set_state(RunState.starting)
+        outcome = _Outcome()
+        for region in self._regions():
+            self.region, self.pass_index = region, 0
+            self._turn_vial_to(region)
+            if self._clean(region):
+                self.record.skipped_regions.append(region)
+                self._event("region_skipped", f"region {region + 1} holds no powder: skipped")
+                continue
+            self._set_state(RunState.taking_tool)
+            self.robot.take_tool()
+            self._event("tool_taken", "scraper taken from its holder")
+            pass_index = 0
+            resumed = False
+            while pass_index < self.params.passes:
+                self.pass_index = pass_index
+                outcome = self._pass(region, pass_index, resumed)
+                resumed = False
+                if outcome.end == "reset":
+                    resumed = True  # redo the interrupted pass after re-homing
+                    continue
+                if outcome.end:
+                    break
+                pass_index += 1
+            if outcome.end in ("aborted", "failed"):
+                break
+            self._set_state(RunState.returning_tool)
+            self.robot.return_tool()
+            self._event("tool_returned", "scraper back in its holder")
+        if outcome.end == "aborted":
+            final, reason = RunState.aborted, outcome.reason
+        elif outcome.end == "failed":
+            final, reason = RunState.failed, outcome.reason
+        else:
+            final, reason = RunState.succeeded, "all selected regions scraped"
+        self._set_state(final, reason)
+        summary = self.summary()
+        self.sink(message("result", summary=summary))
+        return summary
+
+    def _regions(self) -> list[int]:
+        return list(self.params.only_regions) if self.params.only_regions else list(range(self.params.regions))
+
+    def _turn_vial_to(self, region: int) -> None:
+        # Region r faces the tool when the vial has turned by -r regions (clockwise from above).
+        target = -region * 2 * math.pi / self.params.regions
+        delta = (target - self.robot.vial_rotation() + math.pi) % (2 * math.pi) - math.pi
+        if abs(delta) > 1e-9:
+            self._set_state(RunState.rotating)
+            self.robot.rotate_vial(delta)
+            self._event("vial_rotated", f"vial turned to region {region + 1}", angle_rad=round(delta, 6))
+
+    def region_sectors(self, region: int) -> np.ndarray:
+        """Powder-map sectors whose centre lies in this region (both in the vial's frame)."""
+        sectors = self.params.powder.sectors
+        width = 2 * math.pi / self.params.regions
+        centres = np.arange(sectors) * 2 * math.pi / sectors
+        offset = (centres - region * width + math.pi) % (2 * math.pi) - math.pi
+        return np.nonzero((offset >= -width / 2 - 1e-9) & (offset < width / 2 - 1e-9))[0]
+
+    def _clean(self, region: int) -> bool:
+        """Powder-only selection: the region's wall holds (almost) nothing, by the powder map."""
+        if self.params.region_selection is not RegionSelection.powder:
+            return False
+        sectors = self.region_sectors(region)
+        initial = float(self.robot.initial_powder()[sectors].sum())
+        left = float(self.robot.powder_map()[sectors].sum())
+        return initial == 0.0 or left <= self.params.powder_threshold * initial
+
+    def _pass(self, region: int, pass_index: int, resumed: bool) -> _Outcome:
+        params = self.params
+        fb = self.robot.start_pass(seed=params.seed * 100_003 + region * 1_000 + pass_index)
+        self._set_state(RunState.scraping)
+        self._progress()
+        steps = contact = 0
+        peak = peak_z = removed = 0.0
+        cut: str | None = None
+        fault = next((f for f in params.faults if (f.region, f.pass_index) == (region, pass_index)), None)
+        for step in range(PASS_STEPS):
+            command = self._command()
+            if command is not None:
+                return command
+            if fault and (region, pass_index) not in self._fired_faults and step == fault.after_steps:
+                self._fired_faults.add((region, pass_index))
+                jam = getattr(self.robot, "jam_tool", None)
+                if jam is not None:
+                    jam()
+                    self._event("fault_injected", "simulated fault: the scraper jams in the vial")
+            action, _ = self.policy.predict(fb.observation, deterministic=True)
+            fb = self.robot.step(action)
+            self._telemetry(fb)
+            steps += 1
+            contact += int(fb.wall_contact)
+            removed += fb.powder_removed
+            magnitude, fz = float(np.linalg.norm(fb.force)), float(abs(fb.force[2]))
+            peak, peak_z = max(peak, magnitude), max(peak_z, fz)
+            if fb.vial_tilt > math.radians(params.topple_angle_deg):
+                return self._topple(fb)
+            if fz > params.force_limit_n:
+                cut = "force_limit"
+                self._event(
+                    "force_limit",
+                    f"|Fz| {fz:.1f} N over the {params.force_limit_n:.0f} N limit: pass cut, retreating",
+                    force_n=round(fz, 2),
+                )
+                break
+            if params.total_force_limit_n is not None and magnitude > params.total_force_limit_n:
+                cut = "total_force_limit"
+                self._event(
+                    "total_force_limit",
+                    f"|F| {magnitude:.1f} N over the {params.total_force_limit_n:.0f} N limit: pass cut, retreating",
+                    force_n=round(magnitude, 2),
+                )
+                break
+            if fb.reached_goal:
+                break
+        result = PassResult(
+            region=region,
+            pass_index=pass_index,
+            reached_goal=fb.reached_goal and cut is None,
+            steps=steps,
+            contact_ratio=round(contact / max(steps, 1), 4),
+            peak_force_n=round(peak, 3),
+            peak_fz_n=round(peak_z, 3),
+            powder_removed=round(removed, 6),
+            cut_by=cut,
+            resumed_after_reset=resumed,
+        )
+        outcome = self._retreat()
+        if outcome.end != "reset":
+            self.record.passes.append(result)
+        if self.sink is not None:
+            self.sink(message("powder", cells=np.round(self.robot.powder_map(), 4).tolist()))
+        return outcome
+
+    def _retreat(self) -> _Outcome:
+        self._set_state(RunState.retreating)
+        stuck_for = 0.0
+        previous = None
+        for _ in range(RETREAT_STEPS):
+            command = self._command()
+            if command is not None:
+                return command
+            fb = self.robot.retreat_step()
+            self._telemetry(fb)
+            if fb.vial_tilt > math.radians(self.params.topple_angle_deg):
+                return self._topple(fb)
+            if self.robot.distance_to_start() < AT_START:
+                return _Outcome()
+            not_following = previous is not None and float(np.linalg.norm(fb.tcp - previous)) < FOLLOW
+            over_limit = float(abs(fb.force[2])) > self.params.force_limit_n
+            stuck_for = stuck_for + self.robot.control_period if (not_following or over_limit) else 0.0
+            previous = fb.tcp
+            if stuck_for >= self.params.stuck_timeout_s:
+                return self._needs_attention(fb)
+        return _Outcome()
+
+    def _topple(self, fb: Feedback) -> _Outcome:
+        tilt = math.degrees(fb.vial_tilt)
+        reason = f"vial toppled: tilted {tilt:.0f} degrees (limit {self.params.topple_angle_deg:.0f}); stand it up, preferably in a rack"
+        self._event("vial_toppled", reason, tilt_deg=round(tilt, 1))
+        self.robot.hold()
+        return _Outcome("failed", reason)
+
+    def _needs_attention(self, fb: Feedback) -> _Outcome:
+        self.robot.hold()
+        reason = (
+            f"the scraper is stuck in the vial (region {self.region + 1} of {self.params.regions}, pass "
+            f"{self.pass_index + 1} of {self.params.passes}): the retreat did not "
+            f"move it for {self.params.stuck_timeout_s:.1f} s (force {float(np.linalg.norm(fb.force)):.0f} N). "
+            "Free the scraper by hand, then send reset (or abort)."
+        )
+        self._event("stuck", reason, force_n=round(float(np.linalg.norm(fb.force)), 2))
+        self._set_state(RunState.needs_attention, reason)
+        last_beat = 0.0
+        while True:
+            command = self.commands.wait(timeout=0.2)
+            if command is None:
+                if time.monotonic() - last_beat > 1.0:
+                    last_beat = time.monotonic()
+                    self.sink(message("heartbeat", state=self.state.value))
+                continue
+            if command["cmd"] == "reset":
+                self._event(
+                    "reset",
+                    "operator freed the scraper; re-homing and resuming the interrupted pass",
+                    by=command.get("by"),
+                )
+                freed = getattr(self.robot, "free_tool", None)
+                if freed is not None:
+                    freed()
+                self.robot.rehome()
+                return _Outcome("reset")
+            if command["cmd"] == "abort":
+                return self._abort(command, can_retreat=False)
+
+    def _command(self) -> _Outcome | None:
+        for command in self.commands.poll():
+            if command["cmd"] == "abort":
+                return self._abort(command, can_retreat=True)
+            if command["cmd"] == "reset":
+                self._event("command_ignored", "reset ignored: the run does not need attention", by=command.get("by"))
+        return None
+
+    def _abort(self, command: dict[str, Any], can_retreat: bool) -> _Outcome:
+        self._event("abort", "abort requested: stopping safely", by=command.get("by"))
+        if can_retreat:
+            self._set_state(RunState.retreating, "abort")
+            for _ in range(RETREAT_STEPS):
+                fb = self.robot.retreat_step()
+                self._telemetry(fb)
+                if self.robot.distance_to_start() < AT_START:
+                    break
+        else:
+            self._event("retreat_skipped", "the scraper is stuck: no retreat; free it by hand")
+        self.robot.hold()
+        self._set_state(RunState.returning_tool)
+        self.robot.return_tool()
+        self._event("tool_returned", "scraper back in its holder" if can_retreat else "scraper left for the operator")
+        return _Outcome("aborted", f"aborted by {command.get('by') or 'operator'}")
+
+    # -- results ----------------------------------------------------------------------------------
+    def summary(self) -> dict[str, Any]:
+        regions: dict[int, dict[str, Any]] = {}
+        for result in self.record.passes:
+            entry = regions.setdefault(
+                result.region, {"region": result.region, "passes": 0, "reached_goal": 0, "powder_removed": 0.0}
+            )
+            entry["passes"] += 1
+            entry["reached_goal"] += int(result.reached_goal)
+            entry["powder_removed"] = round(entry["powder_removed"] + result.powder_removed, 6)
+        sim_time = self._step_count * self.robot.control_period
+        wall = time.monotonic() - self._started
+        return {
+            "state": self.state.value,
+            "reason": self.reason,
+            "powder_recovered": round(self.powder_recovered(), 6),
+            "regions_scraped": sorted(regions),
+            "regions_skipped": self.record.skipped_regions,
+            "passes_done": len(self.record.passes),
+            "passes_reached_goal": sum(int(p.reached_goal) for p in self.record.passes),
+            "duration_s": round(wall, 3),
+            "sim_time_s": round(sim_time, 3),
+            "real_time_factor": round(sim_time / wall, 2) if wall > 0 else None,
+            "control_steps": self._step_count,
+            "per_region": [regions[r] for r in sorted(regions)],
+            "per_pass": [asdict(p) for p in self.record.passes],
+            "events": self.record.events,
+            "params": self.params.model_dump(mode="json", by_alias=True),
+        }
