@@ -321,7 +321,8 @@ class ScrapingRun:
 
     def _topple(self, fb: Feedback) -> _Outcome:
         tilt = math.degrees(fb.vial_tilt)
-        reason = f"vial toppled: tilted {tilt:.0f} degrees (limit {self.params.topple_angle_deg:.0f}); stand it up, preferably in a rack"
+        limit = self.params.topple_angle_deg
+        reason = f"vial toppled: tilted {tilt:.0f} degrees (limit {limit:.0f}); stand it up, preferably in a rack"
         self._event("vial_toppled", reason, tilt_deg=round(tilt, 1))
         self.robot.hold()
         return _Outcome("failed", reason)

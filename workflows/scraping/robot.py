@@ -59,15 +59,6 @@ class ScrapingRobot(Protocol):
     def retreat_step(self) -> Feedback:
         """One control step of the retreat towards the start pose (bounded speed)."""
 
-    def _wall_clearance(self) -> float:
-        """Distance, m, the blade can still move towards the wall in front of it (+y) before touching."""
-        spec = self.env.spec_
-        tcp = self.env.robot.get_tcp_position() - self.env.task.vial_floor_centre()
-        radius = spec.vial.inner_radius * math.cos(math.pi / spec.vial.segments)
-        corner = abs(float(tcp[0])) + spec.scraper.blade_width / 2
-        wall = math.sqrt(max(radius**2 - corner**2, 0.0)) - spec.scraper.blade_thickness / 2
-        return max(wall - float(tcp[1]) - _CLEARANCE_MARGIN, 0.0)
-
     def distance_to_start(self) -> float:
         """How far the tool centre point is from the start pose, m."""
 
