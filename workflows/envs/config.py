@@ -35,6 +35,7 @@ class VialSpec(_Spec):
         bool, Field(description="Held in a rack (cannot move) or standing free on the bench (can topple).")
     ] = True
     segments: Annotated[int, Field(ge=12, le=96, description="Flat wall segments approximating the tube.")] = 32
+    friction: Annotated[float, Field(ge=0.0, le=2.0, description="Lateral friction of the glass.")] = 0.4
 
 
 class ScraperSpec(_Spec):

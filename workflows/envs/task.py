@@ -112,7 +112,7 @@ def create_vial(sim: ScrapeSim, spec: VialSpec, position: np.ndarray) -> int:
     )
     for link in range(-1, links):
         client.changeVisualShape(body, link, rgbaColor=[0.75, 0.88, 0.95, 0.35], specularColor=[0.9, 0.9, 0.9])
-        client.changeDynamics(body, link, lateralFriction=0.4, spinningFriction=0.001)
+        client.changeDynamics(body, link, lateralFriction=spec.friction, spinningFriction=0.001)
     sim._bodies_idx["vial"] = body
     return body
 

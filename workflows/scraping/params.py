@@ -39,6 +39,12 @@ class ScrapeParams(BaseModel):
     passes: Annotated[int, Field(ge=1, le=20, description="Passes per region.")] = 5
     force_limit_n: Annotated[float, Field(gt=0.0, le=200.0, description="|Fz| that cuts a pass, N.")] = 20.0
     total_force_limit_n: Annotated[float | None, Field(gt=0.0, le=500.0, description="|F| that cuts a pass, N.")] = None
+    press_force_n: Annotated[
+        float | None,
+        Field(
+            gt=0.0, le=100.0, description="Normal force the controller lets the policy press with, N (null: no cap)."
+        ),
+    ] = 10.0
     region_selection: RegionSelection = RegionSelection.all
     powder_threshold: Annotated[
         float, Field(ge=0.0, le=1.0, description="A region is clean below this fraction of its powder left.")

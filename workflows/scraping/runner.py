@@ -29,7 +29,7 @@ def make_robot(params: ScrapeParams) -> SimulatedScrapingRobot:
         start=START_INSIDE_TOP.model_dump(),
     ).unwrapped
     assert isinstance(env, ScrapeEnv)
-    return SimulatedScrapingRobot(env)
+    return SimulatedScrapingRobot(env, press_force_n=params.press_force_n)
 
 
 def make_policy(params: ScrapeParams, robot: SimulatedScrapingRobot) -> Policy:

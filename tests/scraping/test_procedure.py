@@ -1,0 +1,184 @@
+"""Every path of a scraping run, asserted on its states, events and results."""
+
+import json
+import threading
+
+import pytest
+from pydantic import ValidationError
+
+from workflows.scraping.params import ScrapeParams
+from workflows.scraping.protocol import CommandQueue
+from workflows.scraping.runner import run_scrape
+
+
+class Recorder:
+    """Collects the run's messages; can answer needs_attention with a command, as an operator would."""
+
+    def __init__(self, commands: CommandQueue | None = None, answer: str | None = None) -> None:
+        self.messages: list[dict] = []
+        self.commands = commands
+        self.answer = answer
+
+    def __call__(self, msg: dict) -> None:
+        self.messages.append(msg)
+        if msg["type"] == "state" and msg["state"] == "needs_attention" and self.commands and self.answer:
+            threading.Timer(0.3, self.commands.put, args=(self.answer,), kwargs={"by": "alice"}).start()
+
+    def states(self) -> list[str]:
+        return [m["state"] for m in self.messages if m["type"] == "state"]
+
+    def of(self, kind: str) -> list[dict]:
+        return [m for m in self.messages if m["type"] == kind]
+
+
+def kinds(summary: dict) -> list[str]:
+    return [event["kind"] for event in summary["events"]]
+
+
+def test_a_normal_run_completes_and_recovers_powder(tmp_path):
+    recorder = Recorder()
+    summary = run_scrape(ScrapeParams(regions=3, passes=2), out_dir=tmp_path, sink=recorder)
+    assert summary["state"] == "succeeded"
+    assert summary["passes_done"] == 6 and summary["passes_reached_goal"] == 6
+    assert summary["powder_recovered"] > 0.05
+    assert kinds(summary).count("tool_taken") == 3 and kinds(summary).count("tool_returned") == 3
+    assert kinds(summary).count("vial_rotated") == 2
+    for result in summary["per_pass"]:
+        assert result["contact_ratio"] > 0.2 and result["peak_force_n"] < 200 and result["cut_by"] is None
+    assert [r["region"] for r in summary["per_region"]] == [0, 1, 2]
+    assert json.loads((tmp_path / "summary.json").read_text())["state"] == "succeeded"
+    states = recorder.states()
+    assert states[0] == "starting" and states[-1] == "succeeded"
+    assert {"taking_tool", "scraping", "retreating", "returning_tool", "rotating"} <= set(states)
+    progress = recorder.of("progress")
+    assert [(p["region"], p["pass"]) for p in progress] == [(r, p) for r in range(3) for p in range(2)]
+    telemetry = recorder.of("telemetry")
+    assert len(telemetry) == summary["control_steps"]
+    assert len(telemetry[0]["joints"]) == 7 and len(telemetry[0]["tcp"]) == 3 and len(telemetry[0]["force"]) == 3
+    assert len(recorder.of("powder")) == 6 and len(recorder.of("result")) == 1
+
+
+def test_force_over_the_limit_cuts_the_pass_and_retreats_at_once():
+    recorder = Recorder()
+    summary = run_scrape(ScrapeParams(policy="scripted", regions=1, passes=2, force_limit_n=0.5), sink=recorder)
+    cuts = [e for e in summary["events"] if e["kind"] == "force_limit"]
+    assert cuts and all(e["force_n"] > 0.5 for e in cuts)
+    assert all(r["cut_by"] == "force_limit" and not r["reached_goal"] for r in summary["per_pass"])
+    # The message right after the force event is the retreat: no further scraping step comes first.
+    index = next(i for i, m in enumerate(recorder.messages) if m["type"] == "event" and m["kind"] == "force_limit")
+    assert recorder.messages[index + 1]["type"] == "state" and recorder.messages[index + 1]["state"] == "retreating"
+    assert summary["state"] == "succeeded"
+
+
+def test_total_force_limit_is_configurable():
+    summary = run_scrape(ScrapeParams(policy="scripted", regions=1, passes=1, total_force_limit_n=1.0))
+    assert [r["cut_by"] for r in summary["per_pass"]] == ["total_force_limit"]
+
+
+def test_stuck_then_reset_resumes_the_interrupted_pass_and_completes():
+    commands = CommandQueue()
+    recorder = Recorder(commands, answer="reset")
+    params = ScrapeParams(regions=3, passes=2, faults=[{"region": 1, "pass": 1}])
+    summary = run_scrape(params, sink=recorder, commands=commands)
+    assert summary["state"] == "succeeded"
+    states = recorder.states()
+    waiting = states.index("needs_attention")
+    assert "scraping" in states[waiting + 1 :] and states[-1] == "succeeded"
+    stuck = next(m for m in recorder.of("state") if m["state"] == "needs_attention")
+    assert "stuck" in stuck["reason"] and "Free the scraper by hand" in stuck["reason"]
+    assert (stuck["region"], stuck["pass"]) == (1, 1)
+    assert [k for k in kinds(summary) if k in ("fault_injected", "stuck", "reset")] == [
+        "fault_injected",
+        "stuck",
+        "reset",
+    ]
+    reset = next(e for e in summary["events"] if e["kind"] == "reset")
+    assert reset["by"] == "alice"
+    passes = [(r["region"], r["pass_index"], r["resumed_after_reset"]) for r in summary["per_pass"]]
+    assert passes == [(0, 0, False), (0, 1, False), (1, 0, False), (1, 1, True), (2, 0, False), (2, 1, False)]
+    assert all(r["reached_goal"] for r in summary["per_pass"])
+    # While it waited, the robot held still: no telemetry between needs_attention and the reset.
+    i = next(i for i, m in enumerate(recorder.messages) if m.get("state") == "needs_attention")
+    j = next(i for i, m in enumerate(recorder.messages) if m.get("kind") == "reset")
+    assert not [m for m in recorder.messages[i:j] if m["type"] == "telemetry"]
+
+
+def test_stuck_then_abort_ends_the_run_safely_with_everything_recorded():
+    commands = CommandQueue()
+    recorder = Recorder(commands, answer="abort")
+    params = ScrapeParams(regions=3, passes=2, faults=[{"region": 1, "pass": 0}])
+    summary = run_scrape(params, sink=recorder, commands=commands)
+    assert summary["state"] == "aborted" and "alice" in summary["reason"]
+    assert recorder.states()[-1] == "aborted"
+    assert {"stuck", "abort", "retreat_skipped", "tool_returned"} <= set(kinds(summary))
+    # The interrupted pass is recorded too, as not having reached its goal; nothing after it ran.
+    assert [(r["region"], r["pass_index"]) for r in summary["per_pass"]] == [(0, 0), (0, 1), (1, 0)]
+    assert not summary["per_pass"][-1]["reached_goal"]
+
+
+def test_abort_during_a_pass_retreats_and_returns_the_tool():
+    commands = CommandQueue()
+    recorder = Recorder()
+
+    def sink(msg: dict) -> None:
+        recorder(msg)
+        if msg["type"] == "progress" and msg["region"] == 1:
+            commands.put("abort", by="bob")
+
+    summary = run_scrape(ScrapeParams(regions=3, passes=2), sink=sink, commands=commands)
+    assert summary["state"] == "aborted" and "bob" in summary["reason"]
+    assert "retreat_skipped" not in kinds(summary) and kinds(summary)[-1] == "tool_returned"
+
+
+def test_a_free_vial_that_topples_fails_the_run_with_its_reason():
+    # High friction on the bench and no force cap: the blade pushes the vial over instead of sliding it.
+    params = ScrapeParams(
+        regions=2, passes=2, vial={"in_rack": False, "friction": 1.5}, press_force_n=None, force_limit_n=200
+    )
+    summary = run_scrape(params)
+    assert summary["state"] == "failed"
+    assert "vial toppled" in summary["reason"] and "rack" in summary["reason"]
+    assert "vial_toppled" in kinds(summary)
+
+
+def test_the_force_cap_keeps_the_same_free_vial_standing():
+    params = ScrapeParams(regions=2, passes=2, vial={"in_rack": False, "friction": 1.5})
+    assert run_scrape(params)["state"] == "succeeded"
+
+
+def test_powder_only_selection_skips_clean_regions():
+    params = ScrapeParams(
+        policy="scripted", regions=8, passes=1, powder={"profile": "one_side"}, region_selection="powder"
+    )
+    summary = run_scrape(params)
+    assert summary["state"] == "succeeded"
+    assert summary["regions_skipped"] and set(summary["regions_skipped"]).isdisjoint(summary["regions_scraped"])
+    assert summary["regions_scraped"] == [0, 1, 2, 6, 7] and summary["passes_done"] == 5
+    full = run_scrape(ScrapeParams.model_validate({**params.model_dump(by_alias=True), "region_selection": "all"}))
+    assert full["passes_done"] == 8
+
+
+@pytest.mark.parametrize(
+    ("raw", "message"),
+    [
+        ({"regions": 0}, "regions"),
+        ({"passes": 0}, "passes"),
+        ({"force_limit_n": -5}, "force_limit_n"),
+        ({"regions": 4, "faults": [{"region": 4, "pass": 0}]}, "outside the run"),
+        ({"region_selection": "dirty"}, "region_selection"),
+        ({"vial": {"inner_radius": 0.002}}, "inner_radius"),
+        ({"powder": {"profile": "stripes"}}, "profile"),
+        ({"only_regions": [30]}, "does not exist"),
+    ],
+)
+def test_bad_parameters_are_refused_before_anything_moves(raw, message):
+    with pytest.raises(ValidationError) as err:
+        ScrapeParams.model_validate(raw)
+    assert message in str(err.value)
+
+
+def test_a_missing_policy_file_is_refused_before_the_run_starts(tmp_path):
+    recorder = Recorder()
+    with pytest.raises(ValueError, match="no policy file"):
+        run_scrape(ScrapeParams(policy=str(tmp_path / "nope.zip")), out_dir=tmp_path, sink=recorder)
+    assert recorder.messages == [] and not (tmp_path / "summary.json").exists()
