@@ -184,6 +184,20 @@ def _human_sink(commands: object, interactive: bool):  # type: ignore[no-untyped
     return sink
 
 
+def _compare(args: argparse.Namespace) -> int:
+    """Plot several experiments' mean success curves (± standard error) together."""
+    from pathlib import Path
+
+    from workflows.training.experiment import compare
+
+    labels = args.labels.split(",") if args.labels else None
+    if labels and len(labels) != len(args.experiments):
+        raise ValueError(f"--labels has {len(labels)} names for {len(args.experiments)} experiments")
+    compare([Path(e) for e in args.experiments], Path(args.out), labels=labels, title=args.title)
+    print(json.dumps({"plot": args.out}))
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="scrapelab", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
@@ -222,6 +236,13 @@ def build_parser() -> argparse.ArgumentParser:
         "--env-kwargs", help='JSON, e.g. \'{"vial": {"inner_radius": 0.009}, "scraper": {"length": 0.14}}\''
     )
     ev.set_defaults(func=_evaluate)
+
+    cmp = sub.add_parser("compare", help="plot experiments (their aggregate.json) on one figure")
+    cmp.add_argument("experiments", nargs="+", help="experiment directories made by train --seeds")
+    cmp.add_argument("--out", required=True, help="PNG to write")
+    cmp.add_argument("--labels", help="comma-separated legend labels, one per experiment")
+    cmp.add_argument("--title", default="")
+    cmp.set_defaults(func=_compare)
 
     sc = sub.add_parser("scrape", help="run the full scraping procedure in simulation")
     sc.add_argument("--policy", default="default", help="default (shipped TQC), scripted, or a policy.zip")

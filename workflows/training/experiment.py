@@ -180,3 +180,32 @@ def _plot(per_seed: dict[str, list[dict[str, Any]]], curve: list[dict[str, Any]]
     fig.savefig(tmp)
     plt.close(fig)
     os.replace(tmp, path)
+
+
+def compare(experiment_dirs: list[Path], out_png: Path, labels: list[str] | None = None, title: str = "") -> None:
+    """Mean ± standard error of several experiments (their ``aggregate.json``) on one plot."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6.4, 4.0), dpi=110)
+    for index, directory in enumerate(experiment_dirs):
+        data = json.loads((Path(directory) / "aggregate.json").read_text())
+        curve = data["curve"]
+        steps = np.array([c["steps"] for c in curve])
+        mean = np.array([c["mean"] for c in curve])
+        se = np.array([c["stderr"] for c in curve])
+        label = labels[index] if labels else f"{data['title']} ({data['seeds']} seeds)"
+        (line,) = ax.plot(steps, mean, lw=2, label=label)
+        ax.fill_between(steps, mean - se, mean + se, color=line.get_color(), alpha=0.2)
+    ax.set_xlabel("environment steps")
+    ax.set_ylabel("evaluation success rate (mean ± s.e.)")
+    ax.set_ylim(-0.02, 1.02)
+    ax.grid(alpha=0.3)
+    ax.set_title(title, fontsize=9)
+    ax.legend(fontsize=7, loc="lower right")
+    fig.tight_layout()
+    out_png.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out_png)
+    plt.close(fig)
