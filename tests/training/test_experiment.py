@@ -37,3 +37,19 @@ def test_aggregate_statistics(tmp_path):
     assert [round(p["mean"], 3) for p in summary["curve"]] == [0.0, 0.75, 1.0]
     assert round(summary["curve"][1]["stderr"], 3) == 0.25
     assert [(row["steps_to_90"], row["wall_s_to_90"]) for row in summary["table"]] == [(300, 30.0), (200, 20.0)]
+
+
+def test_compare_plots_several_experiments(tmp_path):
+    for experiment, rate in (("a", 0.5), ("b", 1.0)):
+        run = tmp_path / experiment / "seed_0"
+        run.mkdir(parents=True)
+        (run / "metrics.jsonl").write_text(
+            json.dumps({"type": "eval", "steps": 100, "wall_s": 1.0, "success_rate": rate}) + "\n"
+        )
+        summary = aggregate([run], tmp_path / experiment, title=experiment)
+        (tmp_path / experiment / "aggregate.json").write_text(json.dumps(summary))
+    from workflows.training.experiment import compare
+
+    compare([tmp_path / "a", tmp_path / "b"], tmp_path / "both.png", labels=["A", "B"])
+    with Image.open(tmp_path / "both.png") as image:
+        assert image.size[0] > 300
