@@ -54,7 +54,9 @@ def test_a_normal_run_completes_and_recovers_powder(tmp_path):
     assert [(p["region"], p["pass"]) for p in progress] == [(r, p) for r in range(3) for p in range(2)]
     telemetry = recorder.of("telemetry")
     assert len(telemetry) == summary["control_steps"]
-    assert len(telemetry[0]["joints"]) == 7 and len(telemetry[0]["tcp"]) == 3 and len(telemetry[0]["force"]) == 3
+    frame = telemetry[0]
+    assert len(frame["joints"]) == 7 and len(frame["tcp"]) == 3 and len(frame["force"]) == 3
+    assert len(frame["tcp_orientation"]) == 4 and isinstance(frame["contact"], bool)
     assert len(recorder.of("powder")) == 6 and len(recorder.of("result")) == 1
 
 

@@ -148,6 +148,7 @@ class ScrapingRun:
                 sim_time=round(self._step_count * self.robot.control_period, 3),
                 joints=[round(float(q), 5) for q in fb.joint_angles],
                 tcp=[round(float(x), 6) for x in fb.tcp],
+                tcp_orientation=[round(float(x), 6) for x in fb.tcp_orientation],
                 force=[round(float(f), 3) for f in fb.force],
                 contact=fb.wall_contact,
                 region=self.region,

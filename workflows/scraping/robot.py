@@ -28,6 +28,7 @@ class Feedback:
 
     observation: dict[str, np.ndarray]  # the policy's observation (TCP position, force, goal)
     tcp: np.ndarray
+    tcp_orientation: np.ndarray  # quaternion (x, y, z, w)
     force: np.ndarray
     wall_contact: bool
     reached_goal: bool
@@ -201,6 +202,7 @@ class SimulatedScrapingRobot:
         return Feedback(
             observation=obs,
             tcp=self.env.robot.get_tcp_position(),
+            tcp_orientation=self.env.robot.get_tcp_orientation(),
             force=np.asarray(info["force"], dtype=float),
             wall_contact=bool(info["wall_contact"]),
             reached_goal=bool(info["is_success"]),
