@@ -14,13 +14,14 @@ import math
 import time
 from dataclasses import asdict, dataclass, field
 from enum import StrEnum
-from typing import Any, Protocol
+from typing import Any
 
 import numpy as np
 
 from workflows.scraping.params import RegionSelection, ScrapeParams
 from workflows.scraping.protocol import CommandQueue, Sink, message
 from workflows.scraping.robot import Feedback, ScrapingRobot
+from workflows.training.evaluation import Policy
 
 PASS_STEPS = 50
 RETREAT_STEPS = 80
@@ -42,12 +43,6 @@ class RunState(StrEnum):
 
 
 TERMINAL = {RunState.succeeded, RunState.failed, RunState.aborted}
-
-
-class Policy(Protocol):
-    def predict(
-        self, observation: Any, state: Any = None, episode_start: Any = None, deterministic: bool = True
-    ) -> tuple[np.ndarray, Any]: ...
 
 
 @dataclass
@@ -294,8 +289,7 @@ class ScrapingRun:
         outcome = self._retreat()
         if outcome.end != "reset":
             self.record.passes.append(result)
-        if self.sink is not None:
-            self.sink(message("powder", cells=np.round(self.robot.powder_map(), 4).tolist()))
+        self.sink(message("powder", cells=np.round(self.robot.powder_map(), 4).tolist()))
         return outcome
 
     def _retreat(self) -> _Outcome:

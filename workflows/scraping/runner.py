@@ -12,11 +12,12 @@ import workflows  # noqa: F401  (registers the environments)
 from workflows.envs.config import START_INSIDE_TOP
 from workflows.envs.env import ScrapeEnv
 from workflows.scraping.params import ScrapeParams
-from workflows.scraping.procedure import Policy, ScrapingRun
+from workflows.scraping.procedure import ScrapingRun
 from workflows.scraping.protocol import CommandQueue, Sink
 from workflows.scraping.robot import SimulatedScrapingRobot
 from workflows.scripted import ScriptedScraper
 from workflows.training.artifacts import atomic_write_text
+from workflows.training.evaluation import Policy
 from workflows.training.policy import DEFAULT_POLICY, load_policy
 
 

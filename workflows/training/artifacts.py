@@ -8,34 +8,20 @@ from __future__ import annotations
 import json
 import os
 import tempfile
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 from stable_baselines3.common.base_class import BaseAlgorithm
 
 
-def atomic_write_text(path: Path, text: str) -> None:
+def write_atomically(path: Path, write: Callable[[str], object], suffix: str = ".tmp") -> None:
+    """``write(tmp)`` a temporary file next to ``path``, flush it to disk, then rename it over ``path``."""
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w") as handle:
-            handle.write(text)
-            handle.flush()
-            os.fsync(handle.fileno())
-        os.chmod(tmp, 0o644)  # mkstemp makes 0600; artifacts are for others to read too
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-
-
-def save_model_atomically(model: BaseAlgorithm, path: Path) -> None:
-    """``model.save`` to a temporary zip next to ``path``, then rename it over ``path``."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.stem}.", suffix=".zip")
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.stem}.", suffix=suffix)
     os.close(fd)
     try:
-        model.save(tmp)
+        write(tmp)
         with open(tmp, "rb") as handle:
             os.fsync(handle.fileno())
         os.chmod(tmp, 0o644)  # mkstemp makes 0600; artifacts are for others to read too
@@ -43,6 +29,15 @@ def save_model_atomically(model: BaseAlgorithm, path: Path) -> None:
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
+
+
+def atomic_write_text(path: Path, text: str) -> None:
+    write_atomically(path, lambda tmp: Path(tmp).write_text(text))
+
+
+def save_model_atomically(model: BaseAlgorithm, path: Path) -> None:
+    """``model.save`` to a temporary zip next to ``path``, then rename it over ``path``."""
+    write_atomically(path, model.save, suffix=".zip")
 
 
 def append_jsonl(path: Path, record: dict[str, Any]) -> None:

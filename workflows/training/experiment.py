@@ -22,7 +22,7 @@ from typing import Any
 import numpy as np
 import yaml
 
-from workflows.training.artifacts import atomic_write_text, read_jsonl
+from workflows.training.artifacts import atomic_write_text, read_jsonl, write_atomically
 from workflows.training.config import TrainConfig
 
 TARGET_SUCCESS = 0.9
@@ -169,17 +169,22 @@ def _plot(per_seed: dict[str, list[dict[str, Any]]], curve: list[dict[str, Any]]
     se = np.array([c["stderr"] for c in curve])
     ax.plot(steps, mean, color="black", lw=2, label="mean")
     ax.fill_between(steps, mean - se, mean + se, color="black", alpha=0.15, label="± standard error")
+    _save_success_plot(fig, ax, title, "evaluation success rate", path)
+
+
+def _save_success_plot(fig: Any, ax: Any, title: str, ylabel: str, path: Path) -> None:
+    import matplotlib.pyplot as plt
+
     ax.set_xlabel("environment steps")
-    ax.set_ylabel("evaluation success rate")
+    ax.set_ylabel(ylabel)
     ax.set_ylim(-0.02, 1.02)
     ax.grid(alpha=0.3)
     ax.set_title(title, fontsize=9)
     ax.legend(fontsize=7, loc="lower right")
     fig.tight_layout()
-    tmp = path.with_suffix(".tmp.png")
-    fig.savefig(tmp)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    write_atomically(path, lambda tmp: fig.savefig(tmp, format="png"), suffix=".png")
     plt.close(fig)
-    os.replace(tmp, path)
 
 
 def compare(experiment_dirs: list[Path], out_png: Path, labels: list[str] | None = None, title: str = "") -> None:
@@ -199,13 +204,4 @@ def compare(experiment_dirs: list[Path], out_png: Path, labels: list[str] | None
         label = labels[index] if labels else f"{data['title']} ({data['seeds']} seeds)"
         (line,) = ax.plot(steps, mean, lw=2, label=label)
         ax.fill_between(steps, mean - se, mean + se, color=line.get_color(), alpha=0.2)
-    ax.set_xlabel("environment steps")
-    ax.set_ylabel("evaluation success rate (mean ± s.e.)")
-    ax.set_ylim(-0.02, 1.02)
-    ax.grid(alpha=0.3)
-    ax.set_title(title, fontsize=9)
-    ax.legend(fontsize=7, loc="lower right")
-    fig.tight_layout()
-    out_png.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out_png)
-    plt.close(fig)
+    _save_success_plot(fig, ax, title, "evaluation success rate (mean ± s.e.)", out_png)

@@ -9,8 +9,6 @@ from __future__ import annotations
 
 import io
 import json
-import os
-import tempfile
 import zipfile
 from pathlib import Path
 from typing import Any
@@ -25,6 +23,7 @@ from stable_baselines3.common.base_class import BaseAlgorithm
 
 from workflows.envs.config import VialSpec
 from workflows.envs.task import VIAL_POSITION
+from workflows.training.artifacts import write_atomically
 from workflows.training.config import Algo, TrainConfig
 from workflows.training.envs import POSITION_SCALE, agent_origin, make_env, to_agent_observation
 
@@ -38,28 +37,27 @@ def export_policy(model: BaseAlgorithm, config: TrainConfig, path: Path) -> None
     policy = model.policy
     buffer = io.BytesIO()
     torch.save({"actor": policy.actor.state_dict(), "data": policy._get_constructor_parameters()}, buffer)  # type: ignore[operator, union-attr]
-    manifest = {
+    manifest = _manifest(config, int(model.num_timesteps))
+
+    def write(tmp: str) -> None:
+        with zipfile.ZipFile(tmp, "w", compression=zipfile.ZIP_DEFLATED) as archive:
+            archive.writestr("manifest.json", json.dumps(manifest, indent=2))
+            archive.writestr("actor.pt", buffer.getvalue())
+
+    write_atomically(path, write, suffix=".zip")
+
+
+def _manifest(config: TrainConfig, steps: int) -> dict[str, Any]:
+    return {
         "format": FORMAT,
         "algo": config.algo.value,
         "env_id": config.env_id,
         "env_kwargs": config.env_kwargs,
         "position_scale": POSITION_SCALE,
-        "steps": int(model.num_timesteps),
+        "steps": steps,
         "seed": config.seed,
         "preset": config.preset,
     }
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.stem}.", suffix=".zip")
-    os.close(fd)
-    try:
-        with zipfile.ZipFile(tmp, "w", compression=zipfile.ZIP_DEFLATED) as archive:
-            archive.writestr("manifest.json", json.dumps(manifest, indent=2))
-            archive.writestr("actor.pt", buffer.getvalue())
-        os.chmod(tmp, 0o644)  # mkstemp makes 0600; artifacts are for others to read too
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
 
 
 class DeployedPolicy:
@@ -130,14 +128,5 @@ def _load_checkpoint(path: Path, device: str) -> DeployedPolicy:
     algorithm: type[TQC] | type[SAC] = TQC if config.algo is Algo.tqc else SAC
     model = algorithm.load(path, env=env, device=device)
     env.close()
-    manifest = {
-        "format": FORMAT,
-        "algo": config.algo.value,
-        "env_id": config.env_id,
-        "env_kwargs": config.env_kwargs,
-        "position_scale": POSITION_SCALE,
-        "steps": int(model.num_timesteps),
-        "seed": config.seed,
-        "preset": config.preset,
-    }
+    manifest = _manifest(config, int(model.num_timesteps))
     return DeployedPolicy(manifest, model, _origin(manifest))
