@@ -77,3 +77,13 @@ def test_cli_refuses_a_bad_config_with_exit_code_2(tmp_path):
     assert done.returncode == 2
     assert "batch_size" in done.stderr and "Traceback" not in done.stderr
     assert not (tmp_path / "run").exists()
+
+
+def test_the_shipped_run_configs_are_valid():
+    from pathlib import Path
+
+    configs = sorted((Path(__file__).resolve().parents[2] / "workflows" / "training" / "configs").glob("*.yml"))
+    assert configs
+    for path in configs:
+        config = load_config_file(path)
+        assert config.total_steps == config.steps  # the stages spend exactly the run's budget
