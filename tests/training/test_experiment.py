@@ -53,3 +53,17 @@ def test_compare_plots_several_experiments(tmp_path):
     compare([tmp_path / "a", tmp_path / "b"], tmp_path / "both.png", labels=["A", "B"])
     with Image.open(tmp_path / "both.png") as image:
         assert image.size[0] > 300
+
+
+def test_steps_to_90_counts_the_final_curriculum_stage_only(tmp_path):
+    run = tmp_path / "seed_0"
+    run.mkdir()
+    records = [("top", 100, 1.0), ("outside", 200, 0.2), ("outside", 300, 0.95)]
+    (run / "metrics.jsonl").write_text(
+        "".join(
+            json.dumps({"type": "eval", "steps": st, "wall_s": st / 10, "stage": stage, "success_rate": rate}) + "\n"
+            for stage, st, rate in records
+        )
+    )
+    summary = aggregate([run], tmp_path)
+    assert summary["table"][0]["steps_to_90"] == 300 and summary["table"][0]["final_success"] == 0.95

@@ -94,7 +94,11 @@ def first_reaching(records: list[dict[str, Any]], target: float = TARGET_SUCCESS
 
 
 def aggregate(run_dirs: list[Path], out_dir: Path, title: str = "") -> dict[str, Any]:
-    """Mean and standard error of success over steps, the plot, and the summary table."""
+    """Mean and standard error of success over steps, the plot, and the summary table.
+
+    The curve runs over all stages of a curriculum (as the paper plots it); "steps to 90 %" counts
+    evaluations of the final stage only.
+    """
     per_seed = {}
     for run_dir in run_dirs:
         evals = [r for r in read_jsonl(run_dir / "metrics.jsonl") if r.get("type") == "eval"]
@@ -116,7 +120,9 @@ def aggregate(run_dirs: list[Path], out_dir: Path, title: str = "") -> dict[str,
         curve.append({"steps": step, "mean": mean, "stderr": stderr, "n": len(values)})
     table = []
     for name, evals in sorted(per_seed.items()):
-        hit = first_reaching(evals)
+        # With a curriculum, 90 % counts on the final task only, not on an easier stage before it.
+        final_stage = evals[-1].get("stage")
+        hit = first_reaching([r for r in evals if r.get("stage") == final_stage])
         table.append(
             {
                 "seed": name,
