@@ -122,12 +122,13 @@ def aggregate(run_dirs: list[Path], out_dir: Path, title: str = "") -> dict[str,
     for name, evals in sorted(per_seed.items()):
         # With a curriculum, 90 % counts on the final task only, not on an easier stage before it.
         final_stage = evals[-1].get("stage")
-        hit = first_reaching([r for r in evals if r.get("stage") == final_stage])
+        on_task = [r for r in evals if r.get("stage") == final_stage]
+        hit = first_reaching(on_task)
         table.append(
             {
                 "seed": name,
                 "final_success": evals[-1]["success_rate"],
-                "best_success": max(r["success_rate"] for r in evals),
+                "best_success": max(r["success_rate"] for r in on_task),
                 "steps_to_90": hit["steps"] if hit else None,
                 "wall_s_to_90": hit["wall_s"] if hit else None,
                 "steps": evals[-1]["steps"],
