@@ -80,6 +80,8 @@ def test_curriculum_promotes_on_success_threshold_and_on_budget(tmp_path, tiny_c
     evals = [r["stage"] for r in records if r["type"] == "eval"]
     assert evals == ["top", "outside", "outside"]
     assert result["steps"] == 450 and result["final_stage"] == "outside"
+    # model_best.zip and policy.zip are judged on the final stage's task.
+    assert load_policy(tmp_path / "policy.zip").manifest["steps"] >= 300
 
 
 def _start_cli_run(tmp_path: Path, steps: int = 100_000) -> subprocess.Popen[str]:

@@ -162,6 +162,9 @@ class TrainingRun:
                 {"type": "stage", "steps": int(model.num_timesteps), "stage": stage.name, "index": index},
             )
             evaluation.begin_stage(stage, model.num_timesteps)
+            # "Best" is judged on the current stage's task: a policy that mastered an easier stage
+            # must not keep model_best.zip from the one that does the final task best.
+            self.best_success = -1.0
             budget = stage.max_steps + carried
             began = model.num_timesteps
             model.learn(
