@@ -271,6 +271,10 @@ class Scrape(Task):
         self, achieved_goal: np.ndarray, desired_goal: np.ndarray, info: Mapping[str, Any] | None = None
     ) -> np.ndarray:
         """Within the goal tolerance while the blade touches the wall."""
+        if isinstance(info, Mapping) and np.ndim(achieved_goal) == 1 and "wall_contact" in info:
+            # One transition (every env step): plain floats.
+            near = math.dist(achieved_goal, desired_goal) < self.spec.reward.distance_threshold
+            return np.bool_(near and bool(info["wall_contact"]))
         distance = np.linalg.norm(np.asarray(achieved_goal) - np.asarray(desired_goal), axis=-1)
         contact = _info_terms(info, "wall_contact", np.shape(distance)) if info is not None else False
         return np.asarray((distance < self.spec.reward.distance_threshold) & np.asarray(contact, dtype=bool))
@@ -284,8 +288,7 @@ class Scrape(Task):
         weights = self.spec.reward
         if isinstance(info, Mapping) and np.ndim(achieved_goal) == 1 and "r_contact" in info and "r_vial" in info:
             # One transition (every env step): plain floats, no batch machinery.
-            delta = np.asarray(achieved_goal, dtype=np.float64) - np.asarray(desired_goal, dtype=np.float64)
-            d = float(np.linalg.norm(delta)) / weights.distance_unit
+            d = math.dist(map(float, achieved_goal), map(float, desired_goal)) / weights.distance_unit
             return np.float32(-d + weights.w0 * info["r_contact"] + weights.w1 * info["r_vial"])  # type: ignore[return-value]
         delta = np.asarray(achieved_goal, dtype=np.float64) - np.asarray(desired_goal, dtype=np.float64)
         distance = np.linalg.norm(delta, axis=-1) / weights.distance_unit
