@@ -7,8 +7,12 @@ import json
 import logging
 import sys
 from collections.abc import Sequence
+from typing import TYPE_CHECKING, Any
 
 from pydantic import ValidationError
+
+if TYPE_CHECKING:
+    from workflows.scraping.protocol import CommandQueue, Sink
 
 
 def _demo(args: argparse.Namespace) -> int:
@@ -150,11 +154,8 @@ def _scrape(args: argparse.Namespace) -> int:
     return 0 if summary["state"] == "succeeded" else 1
 
 
-def _human_sink(commands: object, interactive: bool):  # type: ignore[no-untyped-def]
+def _human_sink(commands: CommandQueue, interactive: bool) -> Sink:
     """Progress lines for a person; when the run needs attention, ask reset/abort at the terminal."""
-    from workflows.scraping.protocol import CommandQueue
-
-    assert isinstance(commands, CommandQueue)
 
     def ask() -> None:
         while True:
@@ -163,7 +164,7 @@ def _human_sink(commands: object, interactive: bool):  # type: ignore[no-untyped
                 commands.put(answer, by="terminal")
                 return
 
-    def sink(msg: dict) -> None:  # type: ignore[type-arg]
+    def sink(msg: dict[str, Any]) -> None:
         if msg["type"] == "progress" and msg["pass"] == 0:
             print(
                 f"region {msg['region'] + 1} of {msg['regions']}: powder recovered {msg['powder_recovered']:.1%}",

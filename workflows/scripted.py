@@ -12,10 +12,8 @@ from typing import Any
 import numpy as np
 
 from workflows.envs.config import TaskSpec
-from workflows.envs.robot import FORCE_SCALE
+from workflows.envs.robot import FORCE_SCALE, NEWTONS_PER_ACTION
 from workflows.envs.task import VIAL_POSITION
-
-_NEWTONS_PER_ACTION = 160.0
 
 
 class ScriptedScraper:
@@ -72,7 +70,7 @@ class ScriptedScraper:
         if wall_force < 0.05:
             dy = float(np.clip((goal[1] + 0.0004 - tcp[1]) / step, 0.04, 0.3))  # creep on until it touches
         else:
-            dy = (self.press_force + 0.5 * (self.press_force - wall_force)) / _NEWTONS_PER_ACTION
+            dy = (self.press_force + 0.5 * (self.press_force - wall_force)) / NEWTONS_PER_ACTION
         dx = (goal[0] - tcp[0]) / step
         dz = (goal[2] - tcp[2]) / step if wall_force >= 0.05 else 0.0
         return np.clip(np.array([dx, dy, dz]), -1.0, 1.0)

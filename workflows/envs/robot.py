@@ -20,6 +20,9 @@ TOOL_ORIENTATION = np.array([1.0, 0.0, 0.0, 0.0])
 NEUTRAL_JOINTS = np.array([0.0, 0.41, 0.0, -1.85, 0.0, 2.26, 0.79])
 _DAMPING_MATRIX = (1e-3) ** 2 * np.eye(6)  # damped least squares: well-posed near singularities
 _ORIGIN = [0.0, 0.0, 0.0]
+# Against glass the position-servoed arm presses with about this many newtons per unit of action
+# into the wall (measured: 0.01 -> 1.6 N, 0.05 -> 9.6 N); controllers that regulate force use it.
+NEWTONS_PER_ACTION = 160.0
 FORCE_SCALE = 10.0  # N; observed force is tanh(F / FORCE_SCALE), inside the declared bounds [-1, 1]
 
 
@@ -72,7 +75,6 @@ class PandaScraper(PyBulletRobot):
         self._rest = np.concatenate([NEUTRAL_JOINTS, [scraper.handle_radius] * 2])
         self._fingers_closed = np.array([scraper.handle_radius] * 2)
         self.last_force = np.zeros(3)
-        self.target_tcp = np.zeros(3)
         self.joint_targets = np.zeros(len(self.joint_indices))
         self._joint_list = self.joint_indices.tolist()
         self._zeros = [0.0] * len(self._joint_list)
@@ -84,14 +86,7 @@ class PandaScraper(PyBulletRobot):
         # From where the TCP is, as panda-gym does: a blade held back by the wall presses with a
         # force proportional to the commanded step (about 160 N per unit action), never winding up.
         pos, orn = self.sim.get_link_state(self.body_id, self.tip_link)[:2]
-        self.target_tcp = np.asarray(pos) + action * self.max_step
-        arm = self._ik(self.target_tcp, pose=(pos, orn))
-        self.control_joints(np.concatenate([arm, self._fingers_closed]))
-
-    def command_tcp(self, target: np.ndarray) -> None:
-        """Servo towards a TCP position (one control step's worth; callers bound the distance)."""
-        self.target_tcp = np.asarray(target, dtype=np.float64)
-        arm = self._ik(self.target_tcp)
+        arm = self._ik(np.asarray(pos) + action * self.max_step, pose=(pos, orn))
         self.control_joints(np.concatenate([arm, self._fingers_closed]))
 
     def control_joints(self, target_angles: np.ndarray) -> None:
@@ -143,7 +138,6 @@ class PandaScraper(PyBulletRobot):
             arm = self._ik_far(target) if i < iterations // 2 else self._ik(np.asarray(target))
             self.set_joint_angles(np.concatenate([arm, self._fingers_closed]))
         self.control_joints(np.concatenate([arm, self._fingers_closed]))
-        self.target_tcp = np.asarray(target, dtype=np.float64)
         return float(np.linalg.norm(self.get_tcp_position() - target))
 
     # -- readings ---------------------------------------------------------------------------

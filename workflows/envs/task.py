@@ -29,6 +29,19 @@ _MAX_COMPOUND = 16
 _IDENTITY = (0.0, 0.0, 0.0, 1.0)
 
 
+def floor_centre(vial: VialSpec) -> np.ndarray:
+    """The centre of the vial's inner floor when it stands upright at its place, world frame, m."""
+    return VIAL_POSITION + np.array([0.0, 0.0, vial.floor_thickness])
+
+
+def wall_reach_y(spec: TaskSpec, x: float) -> float:
+    """How far along +y (from the vial axis) the TCP can go at lateral offset ``x`` before the flat
+    blade rests against the curved wall in front of it, m."""
+    reach = spec.vial.inner_radius * math.cos(math.pi / spec.vial.segments)  # flat segments lie a bit inside
+    corner = abs(x) + spec.scraper.blade_width / 2
+    return math.sqrt(max(reach**2 - corner**2, 0.0)) - spec.scraper.blade_thickness / 2
+
+
 class ScraperTool(Protocol):
     """What the task needs to know about the tool: where its tip is and which body/link the blade is."""
 
@@ -158,12 +171,9 @@ class Scrape(Task):
         self.last_report = StepReport(False, 0.0, False, 0.0, 0.0, 0.0)
 
     def _sample_goal(self) -> np.ndarray:
-        vial, scraper = self.spec.vial, self.spec.scraper
-        half = vial.inner_radius * math.sin(self.spec.region_angle / 2)
+        half = self.spec.vial.inner_radius * math.sin(self.spec.region_angle / 2)
         x = float(self.np_random.uniform(-half, half))
-        # Where the TCP sits when the flat blade, at lateral offset x, rests against the curved wall.
-        reach = vial.inner_radius * math.cos(math.pi / vial.segments)  # flat segments lie a bit inside
-        y = math.sqrt(max(reach**2 - (abs(x) + scraper.blade_width / 2) ** 2, 0.0)) - scraper.blade_thickness / 2
+        y = wall_reach_y(self.spec, x)  # the blade rests against the wall there
         z = float(self.np_random.uniform(*self.spec.goal_height))
         return self.vial_floor_centre() + np.array([x, y - 0.0003, z])
 
@@ -194,7 +204,7 @@ class Scrape(Task):
         return np.asarray(self.sim.get_base_pose(self.vial_id)[0])
 
     def vial_floor_centre(self) -> np.ndarray:
-        return VIAL_POSITION + np.array([0.0, 0.0, self.spec.vial.floor_thickness])
+        return floor_centre(self.spec.vial)
 
     def to_vial_frame(self, point: np.ndarray) -> np.ndarray:
         """A world point in the vial's frame (origin at the inner floor centre, x facing the tool at rotation 0)."""
@@ -203,12 +213,6 @@ class Scrape(Task):
         inv_pos, inv_orn = pybullet.invertTransform(pos, orn)
         local = np.asarray(pybullet.multiplyTransforms(inv_pos, inv_orn, point.tolist(), [0, 0, 0, 1])[0])
         return local + np.array([0.0, 0.0, self.spec.vial.height * _COM_HEIGHT_FRACTION])
-
-    def vial_tilt(self) -> float:
-        """Angle between the vial's axis and the vertical, rad."""
-        orn = self.sim.get_base_pose(self.vial_id)[1]
-        axis_z = pybullet.getMatrixFromQuaternion(orn)[8]
-        return float(math.acos(max(-1.0, min(1.0, axis_z))))
 
     # -- per step ---------------------------------------------------------------------------
     def update(self, scrape: bool = True) -> StepReport:
@@ -274,7 +278,7 @@ class Scrape(Task):
         if isinstance(info, Mapping) and np.ndim(achieved_goal) == 1 and "wall_contact" in info:
             # One transition (every env step): plain floats.
             near = math.dist(achieved_goal, desired_goal) < self.spec.reward.distance_threshold
-            return np.bool_(near and bool(info["wall_contact"]))
+            return np.asarray(near and bool(info["wall_contact"]))
         distance = np.linalg.norm(np.asarray(achieved_goal) - np.asarray(desired_goal), axis=-1)
         contact = _info_terms(info, "wall_contact", np.shape(distance)) if info is not None else False
         return np.asarray((distance < self.spec.reward.distance_threshold) & np.asarray(contact, dtype=bool))

@@ -9,15 +9,15 @@ All positions are metres in the robot's world frame, forces newtons on the tool,
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 from typing import Any, Protocol
 
 import numpy as np
 
 from workflows.envs.env import ScrapeEnv
+from workflows.envs.robot import NEWTONS_PER_ACTION
+from workflows.envs.task import wall_reach_y
 
-_NEWTONS_PER_ACTION = 160.0
 _PRESS_MEMORY_STEPS = 5
 _CLEARANCE_MARGIN = 0.001  # m: slow down this far before the modelled wall (polygon, rotation, tolerances)
 
@@ -96,7 +96,6 @@ class SimulatedScrapingRobot:
         self._jam: int | None = None
         self._start = np.zeros(3)
         self.tool_in_hand = False
-        self._last_obs: dict[str, np.ndarray] | None = None
 
     # -- tool and vial ------------------------------------------------------------------------
     def take_tool(self) -> None:
@@ -113,15 +112,15 @@ class SimulatedScrapingRobot:
 
     # -- motion ----------------------------------------------------------------------------------
     def start_pass(self, seed: int) -> Feedback:
+        if not self.tool_in_hand:
+            raise RuntimeError("start_pass without the scraper in hand: call take_tool first")
         obs, info = self.env.reset(seed=seed, options={"keep_powder": True})
         self._press_memory = 0
         self._start = self.env.task.start_position.copy()
-        self._last_obs = obs
         return self._feedback(obs, info)
 
     def step(self, action: np.ndarray) -> Feedback:
         obs, _, _, _, info = self.env.step(self._limit_press(np.asarray(action, dtype=np.float64)))
-        self._last_obs = obs
         return self._feedback(obs, info)
 
     def _limit_press(self, action: np.ndarray) -> np.ndarray:
@@ -130,7 +129,7 @@ class SimulatedScrapingRobot:
 
         A learned policy, rewarded for contact but not for gentleness, presses as hard as the arm
         can (about 100 N); the paper's controller closes the loop on the F/T sensor below the
-        policy. Against glass the position-servoed arm gives about ``_NEWTONS_PER_ACTION`` newtons
+        policy. Against glass the position-servoed arm gives about ``NEWTONS_PER_ACTION`` newtons
         per unit of action into the wall, so the cap is an action, not a force.
         """
         if self.env.task.last_report.inside:
@@ -156,7 +155,7 @@ class SimulatedScrapingRobot:
             return np.clip(action, -1.0, 1.0).astype(np.float32)
         into = self._press_direction
         pressing = float(action @ into)
-        allowed = self.press_force_n / _NEWTONS_PER_ACTION * (self.press_force_n / max(magnitude, self.press_force_n))
+        allowed = self.press_force_n / NEWTONS_PER_ACTION * (self.press_force_n / max(magnitude, self.press_force_n))
         if pressing > allowed:
             action = action - (pressing - allowed) * into
         return np.clip(action, -1.0, 1.0).astype(np.float32)
@@ -173,12 +172,8 @@ class SimulatedScrapingRobot:
 
     def _wall_clearance(self) -> float:
         """Distance, m, the blade can still move towards the wall in front of it (+y) before touching."""
-        spec = self.env.spec_
         tcp = self.env.robot.get_tcp_position() - self.env.task.vial_floor_centre()
-        radius = spec.vial.inner_radius * math.cos(math.pi / spec.vial.segments)
-        corner = abs(float(tcp[0])) + spec.scraper.blade_width / 2
-        wall = math.sqrt(max(radius**2 - corner**2, 0.0)) - spec.scraper.blade_thickness / 2
-        return max(wall - float(tcp[1]) - _CLEARANCE_MARGIN, 0.0)
+        return max(wall_reach_y(self.env.spec_, float(tcp[0])) - float(tcp[1]) - _CLEARANCE_MARGIN, 0.0)
 
     def distance_to_start(self) -> float:
         return float(np.linalg.norm(self.env.robot.get_tcp_position() - self._start))
@@ -240,11 +235,3 @@ class SimulatedScrapingRobot:
         if self._jam is not None:
             self.env.sim.physics_client.removeConstraint(self._jam)
             self._jam = None
-
-    @property
-    def jammed(self) -> bool:
-        return self._jam is not None
-
-
-def region_angle(n_regions: int) -> float:
-    return 2 * math.pi / n_regions

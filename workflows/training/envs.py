@@ -16,15 +16,14 @@ from gymnasium import spaces
 
 import workflows  # noqa: F401  (registers the environments)
 from workflows.envs.config import StartRegion
-from workflows.envs.task import VIAL_POSITION
+from workflows.envs.task import floor_centre
 
 POSITION_SCALE = 100.0  # observation units per metre: centimetres
 
 
 def agent_origin(env: gym.Env) -> np.ndarray:
     """The vial's floor centre, in metres: where agent positions are measured from."""
-    floor = float(env.unwrapped.spec_.vial.floor_thickness)  # type: ignore[attr-defined]
-    return (VIAL_POSITION + np.array([0.0, 0.0, floor])).astype(np.float32)
+    return floor_centre(env.unwrapped.spec_.vial).astype(np.float32)  # type: ignore[attr-defined]
 
 
 def to_agent_observation(observation: dict[str, np.ndarray], origin: np.ndarray) -> dict[str, np.ndarray]:

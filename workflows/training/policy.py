@@ -22,7 +22,7 @@ from stable_baselines3 import SAC
 from stable_baselines3.common.base_class import BaseAlgorithm
 
 from workflows.envs.config import VialSpec
-from workflows.envs.task import VIAL_POSITION
+from workflows.envs.task import floor_centre
 from workflows.training.artifacts import write_atomically
 from workflows.training.config import Algo, TrainConfig
 from workflows.training.envs import POSITION_SCALE, agent_origin, make_env, to_agent_observation
@@ -116,8 +116,8 @@ def load_policy(path: Path, device: str = "auto") -> DeployedPolicy:
 
 
 def _origin(manifest: dict[str, Any]) -> np.ndarray:
-    floor = VialSpec.model_validate((manifest.get("env_kwargs") or {}).get("vial", {})).floor_thickness
-    return (VIAL_POSITION + np.array([0.0, 0.0, floor])).astype(np.float32)
+    vial = VialSpec.model_validate((manifest.get("env_kwargs") or {}).get("vial", {}))
+    return floor_centre(vial).astype(np.float32)
 
 
 def _load_checkpoint(path: Path, device: str) -> DeployedPolicy:
