@@ -96,21 +96,18 @@ def _train(args: argparse.Namespace) -> int:
 
 def _evaluate(args: argparse.Namespace) -> int:
     """Evaluate a saved policy (policy.zip) on K episodes, on its training geometry or another."""
-    from pathlib import Path
+    from workflows.training.assessment import EvaluateParams, run_evaluation
 
-    from workflows.training.envs import make_env
-    from workflows.training.evaluation import evaluate
-    from workflows.training.policy import DEFAULT_POLICY, load_policy
-
-    policy = load_policy(DEFAULT_POLICY if args.model == "default" else Path(args.model))
-    env_kwargs = dict(policy.manifest.get("env_kwargs") or {})
-    if args.env_kwargs:
-        env_kwargs.update(json.loads(args.env_kwargs))
-    env_id = args.env or policy.manifest["env_id"]
-    env = make_env(env_id, env_kwargs).env  # the policy scales observations itself
-    result = evaluate(policy.for_env(env), env, args.episodes, seed=args.seed)
-    print(json.dumps({"model": args.model, "env_id": env_id, "env_kwargs": env_kwargs, **result.as_dict()}), flush=True)
-    env.close()
+    params = EvaluateParams(
+        policy=args.model,
+        episodes=args.episodes,
+        seed=args.seed,
+        env_id=args.env,
+        env_kwargs=json.loads(args.env_kwargs) if args.env_kwargs else {},
+    )
+    record = run_evaluation(params)
+    record.pop("per_episode")
+    print(json.dumps({"model": args.model, **record}), flush=True)
     return 0
 
 
@@ -199,6 +196,16 @@ def _compare(args: argparse.Namespace) -> int:
     return 0
 
 
+def _serve(args: argparse.Namespace) -> int:
+    """Start the service (FastAPI on uvicorn); settings from SCRAPELAB_* variables and these flags."""
+    from server.app import serve
+    from server.settings import Settings
+
+    overrides = {k: v for k, v in (("host", args.host), ("port", args.port), ("data_dir", args.data_dir)) if v}
+    serve(Settings(**overrides))
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="scrapelab", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
@@ -259,6 +266,12 @@ def build_parser() -> argparse.ArgumentParser:
     sc.add_argument("--protocol", action="store_true", help="JSON-lines messages on stdout, commands on stdin")
     sc.add_argument("--out", required=True)
     sc.set_defaults(func=_scrape)
+
+    srv = sub.add_parser("serve", help="start the supervision service (REST API, dashboard, job runner)")
+    srv.add_argument("--host", help="address to listen on (default 127.0.0.1; beyond loopback needs tokens)")
+    srv.add_argument("--port", type=int, help="port (default 8000)")
+    srv.add_argument("--data-dir", help="database and job files (default ./data, or SCRAPELAB_DATA_DIR)")
+    srv.set_defaults(func=_serve)
     return parser
 
 

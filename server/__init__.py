@@ -1,1 +1,3 @@
-"""The scrapelab service (FastAPI); arrives with the supervision-service issue."""
+"""The scrapelab service: FastAPI on uvicorn, a job store, a process supervisor (``scrapelab serve``)."""
+
+__version__ = "0.1.0"

@@ -106,18 +106,7 @@ def aggregate(run_dirs: list[Path], out_dir: Path, title: str = "") -> dict[str,
             per_seed[run_dir.name] = evals
     if not per_seed:
         return {"title": title, "seeds": 0, "curve": [], "table": []}
-    grid = sorted({r["steps"] for evals in per_seed.values() for r in evals})
-    curve = []
-    for step in grid:
-        # Each seed's latest evaluation at or before this step (seeds evaluate on the same grid).
-        values = []
-        for evals in per_seed.values():
-            past = [r["success_rate"] for r in evals if r["steps"] <= step]
-            if past:
-                values.append(past[-1])
-        mean = float(np.mean(values))
-        stderr = float(np.std(values, ddof=1) / math.sqrt(len(values))) if len(values) > 1 else 0.0
-        curve.append({"steps": step, "mean": mean, "stderr": stderr, "n": len(values)})
+    curve = mean_curve(per_seed)
     table = []
     for name, evals in sorted(per_seed.items()):
         # With a curriculum, 90 % counts on the final task only, not on an easier stage before it.
@@ -138,6 +127,23 @@ def aggregate(run_dirs: list[Path], out_dir: Path, title: str = "") -> dict[str,
     _plot(per_seed, curve, out_dir / "curve.png", title)
     atomic_write_text(out_dir / "summary.md", summary_markdown(summary))
     return summary
+
+
+def mean_curve(per_seed: dict[str, list[dict[str, Any]]], key: str = "success_rate") -> list[dict[str, Any]]:
+    """Mean and standard error over seeds of ``key`` at every evaluated step count."""
+    grid = sorted({r["steps"] for evals in per_seed.values() for r in evals})
+    curve = []
+    for step in grid:
+        # Each seed's latest evaluation at or before this step (seeds evaluate on the same grid).
+        values = []
+        for evals in per_seed.values():
+            past = [r[key] for r in evals if r["steps"] <= step]
+            if past:
+                values.append(past[-1])
+        mean = float(np.mean(values))
+        stderr = float(np.std(values, ddof=1) / math.sqrt(len(values))) if len(values) > 1 else 0.0
+        curve.append({"steps": step, "mean": mean, "stderr": stderr, "n": len(values)})
+    return curve
 
 
 def summary_markdown(summary: dict[str, Any]) -> str:

@@ -1,0 +1,8 @@
+from fastapi import APIRouter
+
+from server.api.routes import health, jobs
+
+api_router = APIRouter(prefix="/api")
+api_router.include_router(health.router)
+api_router.include_router(jobs.router)
+api_router.include_router(jobs.stream_router)

@@ -1,0 +1,28 @@
+from __future__ import annotations
+
+from fastapi import APIRouter, Request
+
+from server import __version__
+from server.api.deps import PrincipalDep, SettingsDep, SupervisorDep, require_viewer
+from server.schemas import Health, Me
+
+router = APIRouter(tags=["service"])
+
+
+@router.get("/health")
+def health(request: Request, settings: SettingsDep, supervisor: SupervisorDep) -> Health:
+    """Is the service up, at which schema revision, how busy."""
+    return Health(
+        status="ok",
+        version=__version__,
+        schema_revision=request.app.state.schema_revision,
+        running_jobs=supervisor.running_jobs,
+        max_concurrent_jobs=settings.max_concurrent_jobs,
+    )
+
+
+@router.get("/me")
+def me(principal: PrincipalDep) -> Me:
+    """Who the token (or its absence) signs in as, and whether it may change things."""
+    who = require_viewer(principal)
+    return Me(who=who.who, role=who.role.name, can_write=who.role.name != "viewer")  # type: ignore[arg-type]

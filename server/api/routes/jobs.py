@@ -1,0 +1,212 @@
+from __future__ import annotations
+
+import asyncio
+import json
+from collections.abc import AsyncIterator
+from datetime import UTC, datetime
+from pathlib import Path
+from typing import Annotated, Any
+
+from fastapi import APIRouter, HTTPException, Query, Request, status
+from fastapi.exceptions import RequestValidationError
+from fastapi.responses import FileResponse
+from fastapi.sse import EventSourceResponse, ServerSentEvent
+
+from server.api.deps import OperatorDep, SessionDep, SettingsDep, SupervisorDep, ViewerDep
+from server.jobs import channel
+from server.jobs.broadcast import ALL_JOBS
+from server.jobs.metrics import job_metrics
+from server.jobs.params import JobKind, PolicyRefError, validate_params
+from server.jobs.states import TERMINAL, JobState
+from server.jobs.store import create_job, list_events, list_jobs
+from server.models import Job
+from server.schemas import JobCreate, JobEventPublic, JobFile, JobPublic, JobsPublic, Problem
+
+router = APIRouter(prefix="/jobs", tags=["jobs"])
+
+Responses = dict[int | str, dict[str, Any]]
+NOT_FOUND: Responses = {404: {"model": Problem, "description": "No such job (or file)."}}
+CONFLICT: Responses = {409: {"model": Problem, "description": "The job's state does not allow this."}}
+AUTH: Responses = {
+    401: {"model": Problem, "description": "No valid token."},
+    403: {"model": Problem, "description": "Not an operator."},
+}
+
+
+def get_job(session: SessionDep, job_id: str) -> Job:
+    job = session.get(Job, job_id)
+    if job is None:
+        raise HTTPException(status.HTTP_404_NOT_FOUND, f"no job {job_id!r}: list jobs with GET /api/jobs")
+    return job
+
+
+@router.post("", status_code=status.HTTP_201_CREATED, responses=AUTH)
+def submit_job(
+    body: JobCreate, session: SessionDep, settings: SettingsDep, supervisor: SupervisorDep, who: OperatorDep
+) -> JobPublic:
+    """Submit a training, scraping or evaluation job; it is queued and starts when a slot is free."""
+
+    def policy_of(job_id: str) -> Path | str:
+        job = session.get(Job, job_id)
+        if job is None or job.kind != JobKind.train.value:
+            return f"no training job {job_id!r}: use the id of a finished training job"
+        path = Path(job.run_dir) / "policy.zip"
+        if job.params.get("seeds"):
+            return f"job {job_id} is an experiment over seeds: evaluate one seed's policy.zip from its files"
+        if not path.exists():
+            return f"training job {job_id} has no policy.zip yet (state {job.state})"
+        return path
+
+    kind = JobKind(body.kind)
+    try:
+        public, worker = validate_params(kind, body.params.model_dump(mode="json", by_alias=True), policy_of)
+    except PolicyRefError as err:
+        raise RequestValidationError(
+            [{"loc": ["body", "params", err.field], "msg": str(err), "type": "value_error"}]
+        ) from err
+    job = create_job(session, kind.value, public, who.who, settings.jobs_dir.resolve())
+    channel.write_job_file(Path(job.run_dir), job.id, job.kind, worker)
+    session.commit()
+    supervisor.wake()
+    return JobPublic.of(job)
+
+
+@router.get("", responses=AUTH)
+def read_jobs(
+    session: SessionDep,
+    _: ViewerDep,
+    kind: JobKind | None = None,
+    state: JobState | None = None,
+    limit: Annotated[int, Query(ge=1, le=1000)] = 100,
+    offset: Annotated[int, Query(ge=0)] = 0,
+) -> JobsPublic:
+    """Jobs, newest first, filtered by kind and state."""
+    jobs, count = list_jobs(
+        session, kind.value if kind else None, state.value if state else None, limit=limit, offset=offset
+    )
+    return JobsPublic(items=[JobPublic.of(job) for job in jobs], count=count)
+
+
+@router.get("/{job_id}", responses={**NOT_FOUND, **AUTH})
+def read_job(session: SessionDep, _: ViewerDep, job_id: str) -> JobPublic:
+    """One job."""
+    return JobPublic.of(get_job(session, job_id))
+
+
+@router.post("/{job_id}/abort", responses={**NOT_FOUND, **CONFLICT, **AUTH})
+def abort_job(session: SessionDep, supervisor: SupervisorDep, who: OperatorDep, job_id: str) -> JobPublic:
+    """Abort: stop cooperatively, then SIGTERM, then SIGKILL the worker's processes."""
+    get_job(session, job_id)
+    return JobPublic.of(supervisor.abort(job_id, who.who))
+
+
+@router.post("/{job_id}/reset", responses={**NOT_FOUND, **CONFLICT, **AUTH})
+def reset_job(session: SessionDep, supervisor: SupervisorDep, who: OperatorDep, job_id: str) -> JobPublic:
+    """The operator freed the stuck scraper: re-home and resume the interrupted pass."""
+    get_job(session, job_id)
+    return JobPublic.of(supervisor.reset(job_id, who.who))
+
+
+@router.get("/{job_id}/events", responses={**NOT_FOUND, **AUTH})
+def read_events(
+    session: SessionDep,
+    _: ViewerDep,
+    job_id: str,
+    after: Annotated[int, Query(ge=0, description="Only events with a larger id.")] = 0,
+    limit: Annotated[int, Query(ge=1, le=10_000)] = 1000,
+) -> list[JobEventPublic]:
+    """The job's events, oldest first: state changes, safety events, who acted."""
+    get_job(session, job_id)
+    return [JobEventPublic.of(event) for event in list_events(session, job_id, after=after, limit=limit)]
+
+
+@router.get("/{job_id}/metrics", responses={**NOT_FOUND, **AUTH})
+def read_metrics(session: SessionDep, _: ViewerDep, job_id: str) -> dict[str, Any]:
+    """Training: evaluations per seed, stages and the mean curve; scraping: per pass; evaluation: per episode."""
+    job = get_job(session, job_id)
+    return job_metrics(job.kind, Path(job.run_dir), job.params)
+
+
+@router.get("/{job_id}/files", responses={**NOT_FOUND, **AUTH})
+def read_files(session: SessionDep, _: ViewerDep, job_id: str) -> list[JobFile]:
+    """The files the job wrote (models, recordings, summaries, logs)."""
+    job = get_job(session, job_id)
+    root = Path(job.run_dir)
+    files = []
+    if root.is_dir():
+        for path in sorted(root.rglob("*")):
+            relative = path.relative_to(root).as_posix()
+            if not path.is_file() or path.is_symlink() or relative in channel.INTERNAL_FILES or path.name == "STOP":
+                continue
+            stat = path.stat()
+            files.append(
+                JobFile(
+                    path=relative,
+                    size=stat.st_size,
+                    modified=datetime.fromtimestamp(stat.st_mtime, tz=UTC),
+                    url=f"/api/jobs/{job_id}/files/{relative}",
+                )
+            )
+    return files
+
+
+@router.get("/{job_id}/files/{file_path:path}", response_class=FileResponse, responses={**NOT_FOUND, **AUTH})
+def download_file(session: SessionDep, _: ViewerDep, job_id: str, file_path: str) -> FileResponse:
+    """One of the job's files; nothing outside the job's directory."""
+    job = get_job(session, job_id)
+    root = Path(job.run_dir).resolve()
+    missing = HTTPException(status.HTTP_404_NOT_FOUND, f"job {job_id} has no file {file_path!r}: see its /files")
+    try:
+        target = (root / file_path).resolve(strict=True)
+    except (OSError, RuntimeError, ValueError) as err:
+        raise missing from err
+    if (
+        not target.is_relative_to(root)
+        or not target.is_file()
+        or target.relative_to(root).as_posix() in (channel.INTERNAL_FILES)
+    ):
+        raise missing
+    return FileResponse(target, filename=target.name)
+
+
+async def _stream(
+    request: Request, topic: str, first: list[dict[str, Any]], until_ended: bool
+) -> AsyncIterator[ServerSentEvent]:
+    broadcaster = request.app.state.broadcaster
+    subscription = broadcaster.subscribe(topic)
+    try:
+        for item in first:
+            yield ServerSentEvent(event=item["type"], data=item)
+            if until_ended and item["type"] == "job" and item["job"]["state"] in TERMINAL:
+                return
+        while not await request.is_disconnected():
+            try:
+                item = await asyncio.wait_for(subscription.queue.get(), timeout=10.0)
+            except TimeoutError:
+                yield ServerSentEvent(comment="keep-alive")
+                continue
+            yield ServerSentEvent(event=str(item.get("type", "message")), data=item)
+            if until_ended and item.get("type") == "job" and item["job"]["state"] in TERMINAL:
+                return
+    finally:
+        broadcaster.unsubscribe(subscription)
+
+
+@router.get("/{job_id}/stream", response_class=EventSourceResponse, responses={**NOT_FOUND, **AUTH})
+async def stream_job(request: Request, _: ViewerDep, job_id: str) -> AsyncIterator[ServerSentEvent]:
+    """Server-sent events of one job, live: job (the record), state, progress, event, metrics,
+    telemetry frames. Starts with the job record; ends when the job has ended."""
+    with request.app.state.sessions() as session:  # not held open for the stream's life
+        snapshot = json.loads(JobPublic.of(get_job(session, job_id)).model_dump_json())
+    async for event in _stream(request, job_id, [{"type": "job", "job": snapshot}], until_ended=True):
+        yield event
+
+
+stream_router = APIRouter(tags=["jobs"])
+
+
+@stream_router.get("/stream", response_class=EventSourceResponse, responses=AUTH)
+async def stream_all(request: Request, _: ViewerDep) -> AsyncIterator[ServerSentEvent]:
+    """Server-sent events of every job's record as it changes (for live job lists)."""
+    async for event in _stream(request, ALL_JOBS, [], until_ended=False):
+        yield event

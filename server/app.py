@@ -1,0 +1,80 @@
+"""The application factory and ``serve``: settings -> database -> supervisor -> routes."""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import AsyncIterator
+from contextlib import asynccontextmanager
+from typing import Any
+
+from fastapi import FastAPI, Request, status
+from fastapi.responses import JSONResponse
+
+from server import __version__
+from server.api.main import api_router
+from server.db import make_engine, make_session_factory, migrate
+from server.jobs.broadcast import Broadcaster
+from server.jobs.executor import Executor, LocalProcessExecutor
+from server.jobs.states import IllegalTransition
+from server.jobs.supervisor import JobNotFound, Supervisor
+from server.models import Job
+from server.schemas import JobPublic
+from server.settings import Settings
+
+logger = logging.getLogger("scrapelab.server")
+
+
+def _snapshot(job: Job) -> dict[str, Any]:
+    return JobPublic.of(job).model_dump(mode="json")
+
+
+def create_app(settings: Settings | None = None, executor: Executor | None = None) -> FastAPI:
+    settings = settings or Settings()
+
+    @asynccontextmanager
+    async def lifespan(app: FastAPI) -> AsyncIterator[None]:
+        settings.data_dir.mkdir(parents=True, exist_ok=True)
+        settings.jobs_dir.mkdir(parents=True, exist_ok=True)
+        engine = make_engine(settings.sqlalchemy_url)
+        app.state.schema_revision = migrate(engine)
+        app.state.sessions = make_session_factory(engine)
+        app.state.broadcaster = Broadcaster()
+        app.state.supervisor = Supervisor(
+            settings, app.state.sessions, executor or LocalProcessExecutor(), app.state.broadcaster, _snapshot
+        )
+        app.state.supervisor.start()
+        try:
+            yield
+        finally:
+            app.state.supervisor.stop()
+            engine.dispose()
+
+    app = FastAPI(
+        title="scrapelab",
+        version=__version__,
+        summary="Launch, supervise and record training jobs and scraping runs of a vial-scraping robot.",
+        lifespan=lifespan,
+    )
+    app.state.settings = settings
+    app.include_router(api_router)
+
+    @app.exception_handler(IllegalTransition)
+    async def _conflict(_request: Request, exc: IllegalTransition) -> JSONResponse:
+        return JSONResponse({"detail": str(exc)}, status_code=status.HTTP_409_CONFLICT)
+
+    @app.exception_handler(JobNotFound)
+    async def _not_found(_request: Request, exc: JobNotFound) -> JSONResponse:
+        return JSONResponse({"detail": f"no job {exc.args[0]!r}"}, status_code=status.HTTP_404_NOT_FOUND)
+
+    return app
+
+
+def serve(settings: Settings) -> None:
+    import uvicorn
+
+    if not settings.configured_tokens:
+        logger.info(
+            "no API tokens configured: reads are open on loopback, writes need the admin token in %s",
+            settings.local_token_file,
+        )
+    uvicorn.run(create_app(settings), host=settings.host, port=settings.port, log_level="info")

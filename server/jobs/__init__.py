@@ -1,0 +1,1 @@
+"""Jobs: their parameters, states, store, executor and supervisor."""

@@ -1,0 +1,147 @@
+"""Where workers run, behind a small interface: local OS processes today.
+
+An ``Executor`` launches a worker for a job directory and re-attaches to one after a restart of
+the service; a ``WorkerHandle`` says whether it still runs and delivers signals to it. A later
+executor (Ray, a batch system) implements the same two protocols and nothing above them changes.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import signal
+import subprocess
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Protocol
+
+from server.jobs import channel
+
+
+@dataclass(frozen=True)
+class ExitStatus:
+    code: int | None  # the exit code, or None when it died of a signal or is unknown
+    signal: str | None = None
+    known: bool = True  # False: the worker was not our child (re-attached), its status is lost
+
+    def describe(self) -> str:
+        if self.signal:
+            return f"killed by {self.signal}"
+        if not self.known:
+            return "exit status unknown (the worker was not started by this service process)"
+        return f"exit code {self.code}"
+
+
+class WorkerHandle(Protocol):
+    worker_id: str
+
+    def poll(self) -> ExitStatus | None:
+        """None while the worker runs; how it ended, once it has."""
+        ...
+
+    def send_signal(self, sig: signal.Signals) -> None:
+        """Deliver ``sig`` to the worker and every process it started."""
+        ...
+
+
+class Executor(Protocol):
+    name: str
+
+    def launch(self, job_id: str, run_dir: Path, env: dict[str, str]) -> WorkerHandle: ...
+
+    def attach(self, worker_id: str, run_dir: Path) -> WorkerHandle | None:
+        """The handle of a worker started by an earlier life of the service, or None if it is gone."""
+        ...
+
+
+def process_start_time(pid: int) -> str | None:
+    """The kernel's start time of ``pid`` (clock ticks since boot): with the pid, a process's identity."""
+    try:
+        stat = Path(f"/proc/{pid}/stat").read_text()
+    except (FileNotFoundError, ProcessLookupError, PermissionError):
+        return None
+    # The command name (field 2) may hold spaces and parentheses: split after its closing one.
+    fields = stat[stat.rindex(")") + 2 :].split()
+    if fields[0] == "Z":  # a zombie has ended; only its parent's wait() is left
+        return None
+    return fields[19]
+
+
+def _kill_group(pgid: int, sig: signal.Signals) -> None:
+    with contextlib.suppress(ProcessLookupError, PermissionError):
+        os.killpg(pgid, sig)
+
+
+class LocalProcess:
+    """A worker that is our child: exact exit codes and signals."""
+
+    def __init__(self, process: subprocess.Popen[bytes], worker_id: str) -> None:
+        self.process = process
+        self.worker_id = worker_id
+
+    def poll(self) -> ExitStatus | None:
+        code = self.process.poll()
+        if code is None:
+            return None
+        _kill_group(self.process.pid, signal.SIGKILL)  # whatever it started and left behind
+        if code < 0:
+            return ExitStatus(code=None, signal=signal.Signals(-code).name)
+        return ExitStatus(code=code)
+
+    def send_signal(self, sig: signal.Signals) -> None:
+        if self.process.poll() is None:
+            _kill_group(self.process.pid, sig)
+
+
+class AttachedProcess:
+    """A worker started by an earlier life of the service (its parent is now init)."""
+
+    def __init__(self, pid: int, start_time: str, worker_id: str) -> None:
+        self.pid = pid
+        self.start_time = start_time
+        self.worker_id = worker_id
+
+    def alive(self) -> bool:
+        return process_start_time(self.pid) == self.start_time
+
+    def poll(self) -> ExitStatus | None:
+        if self.alive():
+            return None
+        _kill_group(self.pid, signal.SIGKILL)
+        return ExitStatus(code=None, known=False)
+
+    def send_signal(self, sig: signal.Signals) -> None:
+        if self.alive():
+            _kill_group(self.pid, sig)
+
+
+class LocalProcessExecutor:
+    """Each job in its own process group (``start_new_session``), so that a signal reaches every
+    process of the job (an experiment's seeds too) and a service restart reaches none."""
+
+    name = "local"
+
+    def launch(self, job_id: str, run_dir: Path, env: dict[str, str]) -> WorkerHandle:
+        log = open(run_dir / channel.LOG, "ab")  # noqa: SIM115  (the child holds it; we close our copy)
+        try:
+            process = subprocess.Popen(
+                [sys.executable, "-m", "server.worker", str(run_dir)],
+                stdin=subprocess.DEVNULL,
+                stdout=log,
+                stderr=subprocess.STDOUT,
+                env={**os.environ, **env},
+                start_new_session=True,
+                close_fds=True,
+            )
+        finally:
+            log.close()
+        start = process_start_time(process.pid) or "?"
+        return LocalProcess(process, f"{process.pid}:{start}")
+
+    def attach(self, worker_id: str, run_dir: Path) -> WorkerHandle | None:
+        pid_text, _, start = worker_id.partition(":")
+        if not pid_text.isdigit():
+            return None
+        handle = AttachedProcess(int(pid_text), start, worker_id)
+        return handle if handle.alive() else None

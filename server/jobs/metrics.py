@@ -1,0 +1,51 @@
+"""A job's metrics, read from the files its worker wrote (the job directory is their record)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+from server.jobs import channel
+from workflows.training.artifacts import read_jsonl
+from workflows.training.experiment import mean_curve
+
+
+def job_metrics(kind: str, run_dir: Path, params: dict[str, Any]) -> dict[str, Any]:
+    if kind == "train":
+        return training_metrics(run_dir, params)
+    if kind == "scrape":
+        messages, _ = channel.read_messages(run_dir, 0)
+        return {"kind": kind, "passes": [m["record"] for m in messages if m.get("type") == "metrics"]}
+    try:
+        result = json.loads((run_dir / "result.json").read_text())
+    except (FileNotFoundError, json.JSONDecodeError):
+        result = {}
+    return {"kind": kind, "episodes": result.get("per_episode", []), "success_rate": result.get("success_rate")}
+
+
+def training_metrics(run_dir: Path, params: dict[str, Any]) -> dict[str, Any]:
+    """Per seed: evaluations and stage changes; over seeds: mean and standard error of success and return."""
+    seeds = params.get("seeds") or [params.get("seed", 0)]
+    dirs = {f"seed_{s}": run_dir / f"seed_{s}" for s in seeds} if params.get("seeds") else {f"seed_{seeds[0]}": run_dir}
+    per_seed: dict[str, dict[str, Any]] = {}
+    for name, directory in dirs.items():
+        records = read_jsonl(directory / "metrics.jsonl")
+        try:
+            progress = json.loads((directory / "progress.json").read_text())
+        except (FileNotFoundError, json.JSONDecodeError):
+            progress = None
+        per_seed[name] = {
+            "evals": [r for r in records if r.get("type") == "eval"],
+            "stages": [r for r in records if r.get("type") in ("stage", "stage_end")],
+            "progress": progress,
+        }
+    evals = {name: data["evals"] for name, data in per_seed.items() if data["evals"]}
+    return {
+        "kind": "train",
+        "seeds": per_seed,
+        "mean": {
+            "success_rate": mean_curve(evals, "success_rate") if evals else [],
+            "mean_return": mean_curve(evals, "mean_return") if evals else [],
+        },
+    }

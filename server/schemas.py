@@ -1,0 +1,144 @@
+"""What clients send (``*Create``) and get back (``*Public``); the tables of models.py stay inside."""
+
+from __future__ import annotations
+
+from datetime import datetime
+from typing import Annotated, Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field
+
+from server.jobs.params import TrainParams
+from server.models import Job, JobEvent
+from workflows.scraping.params import ScrapeParams
+from workflows.training.assessment import EvaluateParams
+
+
+class _Create(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+
+class TrainJobCreate(_Create):
+    kind: Literal["train"]
+    params: TrainParams = Field(default_factory=TrainParams)
+
+
+class ScrapeJobCreate(_Create):
+    kind: Literal["scrape"]
+    params: ScrapeParams = Field(default_factory=ScrapeParams)
+
+
+class EvaluateJobCreate(_Create):
+    kind: Literal["evaluate"]
+    params: EvaluateParams = Field(default_factory=EvaluateParams)
+
+
+JobCreate = Annotated[TrainJobCreate | ScrapeJobCreate | EvaluateJobCreate, Field(discriminator="kind")]
+
+
+class JobLinks(BaseModel):
+    self: str
+    events: str
+    metrics: str
+    files: str
+    stream: str
+
+
+class JobPublic(BaseModel):
+    id: str
+    kind: str
+    state: str
+    params: dict[str, Any]
+    submitted_by: str
+    created_at: datetime
+    started_at: datetime | None
+    finished_at: datetime | None
+    duration_s: float | None = Field(description="Running time so far, or in all once it has ended.")
+    progress: dict[str, Any]
+    exit_reason: str | None
+    exit_code: int | None
+    result: dict[str, Any] | None
+    abort_requested_by: str | None
+    heartbeat_at: datetime | None
+    links: JobLinks
+
+    @classmethod
+    def of(cls, job: Job) -> JobPublic:
+        duration = None
+        if job.started_at is not None:
+            end = job.finished_at or datetime.now(job.started_at.tzinfo)
+            duration = round((end - job.started_at).total_seconds(), 3)
+        base = f"/api/jobs/{job.id}"
+        return cls(
+            id=job.id,
+            kind=job.kind,
+            state=job.state,
+            params=job.params,
+            submitted_by=job.submitted_by,
+            created_at=job.created_at,
+            started_at=job.started_at,
+            finished_at=job.finished_at,
+            duration_s=duration,
+            progress=job.progress or {},
+            exit_reason=job.exit_reason,
+            exit_code=job.exit_code,
+            result=job.result,
+            abort_requested_by=job.abort_requested_by,
+            heartbeat_at=job.heartbeat_at,
+            links=JobLinks(
+                self=base,
+                events=f"{base}/events",
+                metrics=f"{base}/metrics",
+                files=f"{base}/files",
+                stream=f"{base}/stream",
+            ),
+        )
+
+
+class JobsPublic(BaseModel):
+    items: list[JobPublic]
+    count: int = Field(description="All jobs that match the filters (items holds one page of them).")
+
+
+class JobEventPublic(BaseModel):
+    id: int
+    created_at: datetime
+    kind: str
+    message: str
+    by: str | None
+    data: dict[str, Any]
+
+    @classmethod
+    def of(cls, event: JobEvent) -> JobEventPublic:
+        return cls(
+            id=event.id,
+            created_at=event.created_at,
+            kind=event.kind,
+            message=event.message,
+            by=event.by,
+            data=event.data,
+        )
+
+
+class JobFile(BaseModel):
+    path: str
+    size: int
+    modified: datetime
+    url: str
+
+
+class Health(BaseModel):
+    status: Literal["ok"]
+    version: str
+    schema_revision: str
+    running_jobs: int
+    max_concurrent_jobs: int
+
+
+class Me(BaseModel):
+    who: str
+    role: Literal["viewer", "operator", "admin"]
+    can_write: bool
+
+
+class Problem(BaseModel):
+    detail: str

@@ -1,0 +1,92 @@
+"""The service's settings, read once from the environment (``SCRAPELAB_*``), refused when unsafe."""
+
+from __future__ import annotations
+
+import ipaddress
+import os
+from functools import cached_property
+from pathlib import Path
+from typing import Annotated, Self
+
+from pydantic import Field, model_validator
+from pydantic_settings import BaseSettings, SettingsConfigDict
+
+from server.auth import Token, parse_tokens
+
+LOOPBACK_NAMES = frozenset({"localhost", "127.0.0.1", "::1"})
+
+
+def is_loopback(host: str) -> bool:
+    if host in LOOPBACK_NAMES:
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False
+
+
+class Settings(BaseSettings):
+    model_config = SettingsConfigDict(env_prefix="SCRAPELAB_", extra="ignore")
+
+    data_dir: Path = Path("data")
+    database_url: str | None = Field(
+        default=None, description="Any SQLAlchemy URL; default: SQLite at <data_dir>/scrapelab.db."
+    )
+    host: str = "127.0.0.1"
+    port: Annotated[int, Field(ge=1, le=65_535)] = 8000
+    api_tokens: str = Field(default="", description="Comma-separated role:token (or role:token:name) entries.")
+    api_tokens_file: Path | None = Field(default=None, description="A file of role:token lines.")
+    public_read: bool = Field(default=True, description="Anyone may read (viewer rights) without a token.")
+    max_concurrent_jobs: Annotated[int, Field(ge=1, le=256)] = max(1, os.cpu_count() or 1)
+    abort_grace_s: Annotated[float, Field(gt=0, le=600)] = 10.0
+    kill_grace_s: Annotated[float, Field(gt=0, le=600)] = 5.0
+    heartbeat_timeout_s: Annotated[float, Field(gt=0, le=3600)] = 60.0
+    poll_interval_s: Annotated[float, Field(gt=0, le=5)] = 0.1
+
+    @model_validator(mode="after")
+    def _safe(self) -> Self:
+        if not is_loopback(self.host) and not self.configured_tokens:
+            raise ValueError(
+                f"refusing to listen on {self.host} without API tokens: set SCRAPELAB_API_TOKENS "
+                "(e.g. 'operator:<secret>,viewer:<secret>') or SCRAPELAB_API_TOKENS_FILE, or listen on 127.0.0.1"
+            )
+        self.tokens  # noqa: B018  (parse now: a malformed token list fails at start-up, not on a request)
+        return self
+
+    @property
+    def sqlalchemy_url(self) -> str:
+        return self.database_url or f"sqlite:///{(self.data_dir / 'scrapelab.db').resolve()}"
+
+    @property
+    def jobs_dir(self) -> Path:
+        return self.data_dir / "jobs"
+
+    @property
+    def local_token_file(self) -> Path:
+        return self.data_dir / "admin.token"
+
+    @cached_property
+    def configured_tokens(self) -> list[Token]:
+        text = self.api_tokens
+        if self.api_tokens_file is not None:
+            text += "," + ",".join(self.api_tokens_file.read_text().splitlines())
+        return parse_tokens(text)
+
+    @cached_property
+    def tokens(self) -> list[Token]:
+        """The configured tokens; on loopback without any, one admin token made for local use."""
+        if self.configured_tokens:
+            return self.configured_tokens
+        return [local_admin_token(self.local_token_file)]
+
+
+def local_admin_token(path: Path) -> Token:
+    """An admin token kept in ``data/admin.token`` (mode 0600), made on first start."""
+    import secrets
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    if not path.exists():
+        fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
+        with os.fdopen(fd, "w") as handle:
+            handle.write(secrets.token_urlsafe(24) + "\n")
+    return Token(role="admin", secret=path.read_text().strip(), name="local-admin")
