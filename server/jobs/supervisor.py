@@ -109,21 +109,24 @@ class Supervisor:
 
     def tick(self) -> None:
         with self._lock, self.sessions() as session:
+            changed: list[Job] = []
             for job_id, handle in list(self._handles.items()):
                 job = session.get(Job, job_id)
                 if job is None:
                     continue
+                before = job.updated_at
                 self._drain(session, job)
                 status = handle.poll()
                 if status is not None:
                     self._drain(session, job)
                     self._finish(session, job, status)
                     del self._handles[job_id]
-                    continue
-                self._escalate_abort(session, job, handle)
-                self._check_heartbeat(session, job, handle)
-            self._launch_queued(session)
-            changed = [job for job in session.dirty if isinstance(job, Job)]
+                else:
+                    self._escalate_abort(session, job, handle)
+                    self._check_heartbeat(session, job, handle)
+                if job.updated_at != before:
+                    changed.append(job)
+            changed += self._launch_queued(session)
             session.commit()
             for job in changed:
                 self._publish_job(job)
@@ -183,14 +186,15 @@ class Supervisor:
         self.broadcaster.publish(job.id, item)
         self.broadcaster.publish(ALL_JOBS, item)
 
-    def _launch_queued(self, session: Session) -> None:
+    def _launch_queued(self, session: Session) -> list[Job]:
         free = self.settings.max_concurrent_jobs - len(self._handles)
         if free <= 0 or self._stopping.is_set():
-            return
+            return []
         query = select(Job).where(Job.state == JobState.queued.value).order_by(Job.created_at, Job.id).limit(free)
         threads = max(1, (os.cpu_count() or 1) // self.settings.max_concurrent_jobs)
         env = {"SCRAPELAB_TORCH_THREADS": str(threads), "OMP_NUM_THREADS": str(threads)}
-        for job in session.scalars(query).all():
+        launched = list(session.scalars(query).all())
+        for job in launched:
             try:
                 handle = self.executor.launch(job.id, Path(job.run_dir), env)
             except OSError as err:
@@ -199,6 +203,7 @@ class Supervisor:
             self._handles[job.id] = handle
             job.worker_id, job.executor, job.heartbeat_at = handle.worker_id, self.executor.name, utcnow()
             transition(session, job, JobState.running, f"worker {handle.worker_id} started")
+        return launched
 
     def _drain(self, session: Session, job: Job) -> None:
         messages, offset = channel.read_messages(Path(job.run_dir), job.messages_offset)
@@ -207,6 +212,8 @@ class Supervisor:
         for msg in messages:
             self._apply(session, job, msg)
             self.broadcaster.publish(job.id, msg)
+        if any(msg.get("type") != "telemetry" for msg in messages):
+            job.updated_at = time.time()
 
     def _apply(self, session: Session, job: Job, msg: dict[str, Any]) -> None:
         kind = msg.get("type")

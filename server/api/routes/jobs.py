@@ -7,7 +7,7 @@ from datetime import UTC, datetime
 from pathlib import Path
 from typing import Annotated, Any
 
-from fastapi import APIRouter, HTTPException, Query, Request, status
+from fastapi import APIRouter, Depends, HTTPException, Query, Request, status
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import FileResponse
 from fastapi.sse import EventSourceResponse, ServerSentEvent
@@ -192,12 +192,19 @@ async def _stream(
         broadcaster.unsubscribe(subscription)
 
 
+def job_snapshot(request: Request, job_id: str) -> dict[str, Any]:
+    """The job's record, read before a stream starts (a 404 cannot come once it has)."""
+    with request.app.state.sessions() as session:  # not held open for the stream's life
+        return json.loads(JobPublic.of(get_job(session, job_id)).model_dump_json())  # type: ignore[no-any-return]
+
+
 @router.get("/{job_id}/stream", response_class=EventSourceResponse, responses={**NOT_FOUND, **AUTH})
-async def stream_job(request: Request, _: ViewerDep, job_id: str) -> AsyncIterator[ServerSentEvent]:
+async def stream_job(
+    request: Request, _: ViewerDep, snapshot: Annotated[dict[str, Any], Depends(job_snapshot)]
+) -> AsyncIterator[ServerSentEvent]:
     """Server-sent events of one job, live: job (the record), state, progress, event, metrics,
     telemetry frames. Starts with the job record; ends when the job has ended."""
-    with request.app.state.sessions() as session:  # not held open for the stream's life
-        snapshot = json.loads(JobPublic.of(get_job(session, job_id)).model_dump_json())
+    job_id = snapshot["id"]
     async for event in _stream(request, job_id, [{"type": "job", "job": snapshot}], until_ended=True):
         yield event
 

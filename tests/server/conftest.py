@@ -1,0 +1,146 @@
+"""A real service (the FastAPI app with its supervisor) over a temporary data directory, real
+worker processes, and helpers to submit jobs and wait for their states."""
+
+from __future__ import annotations
+
+import os
+import signal
+import time
+from collections.abc import Iterator
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Any
+
+import pytest
+from fastapi.testclient import TestClient
+
+from server.app import create_app
+from server.settings import Settings
+
+TOKENS = {"admin": "ada-secret-0001", "operator": "olive-secret-001", "viewer": "vera-secret-0001"}
+TOKEN_SETTING = "admin:ada-secret-0001:ada,operator:olive-secret-001:olive,viewer:vera-secret-0001:vera"
+SMALL_SCRAPE: dict[str, Any] = {"policy": "scripted", "regions": 2, "passes": 1}
+STUCK_SCRAPE: dict[str, Any] = {**SMALL_SCRAPE, "faults": [{"region": 0, "pass": 0}]}
+
+
+def make_settings(data_dir: Path, **overrides: Any) -> Settings:
+    values: dict[str, Any] = {
+        "data_dir": data_dir,
+        "api_tokens": TOKEN_SETTING,
+        "poll_interval_s": 0.05,
+        "abort_grace_s": 3.0,
+        "kill_grace_s": 3.0,
+        **overrides,
+    }
+    return Settings(**values)
+
+
+def auth(role: str) -> dict[str, str]:
+    return {"Authorization": f"Bearer {TOKENS[role]}"}
+
+
+class Api:
+    def __init__(self, client: TestClient, settings: Settings) -> None:
+        self.client = client
+        self.settings = settings
+
+    def submit(self, kind: str, params: dict[str, Any], role: str = "operator") -> dict[str, Any]:
+        response = self.client.post("/api/jobs", json={"kind": kind, "params": params}, headers=auth(role))
+        assert response.status_code == 201, response.text
+        return response.json()
+
+    def job(self, job_id: str) -> dict[str, Any]:
+        response = self.client.get(f"/api/jobs/{job_id}")
+        assert response.status_code == 200, response.text
+        return response.json()
+
+    def events(self, job_id: str) -> list[dict[str, Any]]:
+        return self.client.get(f"/api/jobs/{job_id}/events").json()
+
+    def post(self, job_id: str, action: str, role: str = "operator") -> Any:
+        return self.client.post(f"/api/jobs/{job_id}/{action}", headers=auth(role))
+
+    def wait(self, job_id: str, *states: str, timeout: float = 90.0, until: Any = None) -> dict[str, Any]:
+        """Poll until the job is in one of ``states`` (and ``until(job)`` holds, if given)."""
+        deadline = time.monotonic() + timeout
+        job = self.job(job_id)
+        while time.monotonic() < deadline:
+            job = self.job(job_id)
+            if job["state"] in states and (until is None or until(job)):
+                return job
+            if job["state"] in ("succeeded", "failed", "aborted") and job["state"] not in states:
+                break
+            time.sleep(0.1)
+        raise AssertionError(f"job {job_id} is {job['state']} ({job['exit_reason']}), expected {states}")
+
+
+@contextmanager
+def running_service(settings: Settings) -> Iterator[Api]:
+    with TestClient(create_app(settings)) as client:
+        yield Api(client, settings)
+
+
+def worker_pid(job: dict[str, Any], settings: Settings) -> int:
+    from sqlalchemy import create_engine, text
+
+    engine = create_engine(settings.sqlalchemy_url)
+    with engine.connect() as connection:
+        worker = connection.execute(text("select worker_id from jobs where id = :id"), {"id": job["id"]}).scalar()
+    engine.dispose()
+    assert worker, f"job {job['id']} has no worker"
+    return int(worker.split(":")[0])
+
+
+def group_alive(pgid: int) -> bool:
+    """Whether any process of the group still runs (zombies waiting for our wait() do not count)."""
+    try:
+        os.killpg(pgid, 0)
+    except ProcessLookupError:
+        return False
+    for entry in Path("/proc").iterdir():
+        if not entry.name.isdigit():
+            continue
+        try:
+            stat = (entry / "stat").read_text()
+        except OSError:
+            continue
+        fields = stat[stat.rindex(")") + 2 :].split()
+        if int(fields[2]) == pgid and fields[0] != "Z":
+            return True
+    return False
+
+
+def wait_group_gone(pgid: int, timeout: float = 10.0) -> bool:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if not group_alive(pgid):
+            return True
+        time.sleep(0.1)
+    return False
+
+
+@pytest.fixture
+def settings(tmp_path: Path) -> Settings:
+    return make_settings(tmp_path / "data")
+
+
+@pytest.fixture
+def service(settings: Settings) -> Iterator[Api]:
+    with running_service(settings) as api:
+        yield api
+    _kill_leftover_workers(settings)
+
+
+def _kill_leftover_workers(settings: Settings) -> None:
+    """Whatever a failed test left running must not outlive it."""
+    from sqlalchemy import create_engine, text
+
+    engine = create_engine(settings.sqlalchemy_url)
+    with engine.connect() as connection:
+        workers = connection.execute(text("select worker_id from jobs where worker_id is not null")).scalars().all()
+    engine.dispose()
+    for worker in workers:
+        try:
+            os.killpg(int(worker.split(":")[0]), signal.SIGKILL)
+        except (ProcessLookupError, PermissionError):
+            pass
