@@ -219,7 +219,7 @@ class Supervisor:
         kind = msg.get("type")
         if kind == "state":
             run_state = str(msg.get("state", ""))
-            job.progress = {**job.progress, "run_state": run_state}
+            job.progress = {**job.progress, "run_state": run_state, "run_reason": str(msg.get("reason", ""))}
             try:
                 if run_state == JobState.needs_attention.value and job.state == JobState.running.value:
                     transition(session, job, JobState.needs_attention, str(msg.get("reason", "")))

@@ -7,7 +7,7 @@ import os
 import signal
 import time
 from collections.abc import Iterator
-from contextlib import contextmanager
+from contextlib import contextmanager, suppress
 from pathlib import Path
 from typing import Any
 
@@ -128,10 +128,10 @@ def settings(tmp_path: Path) -> Settings:
 def service(settings: Settings) -> Iterator[Api]:
     with running_service(settings) as api:
         yield api
-    _kill_leftover_workers(settings)
+    kill_leftover_workers(settings)
 
 
-def _kill_leftover_workers(settings: Settings) -> None:
+def kill_leftover_workers(settings: Settings) -> None:
     """Whatever a failed test left running must not outlive it."""
     from sqlalchemy import create_engine, text
 
@@ -140,7 +140,5 @@ def _kill_leftover_workers(settings: Settings) -> None:
         workers = connection.execute(text("select worker_id from jobs where worker_id is not null")).scalars().all()
     engine.dispose()
     for worker in workers:
-        try:
+        with suppress(ProcessLookupError, PermissionError):
             os.killpg(int(worker.split(":")[0]), signal.SIGKILL)
-        except (ProcessLookupError, PermissionError):
-            pass

@@ -4,6 +4,7 @@ from fastapi import APIRouter, Request
 
 from server import __version__
 from server.api.deps import PrincipalDep, SettingsDep, SupervisorDep, require_viewer
+from server.api.responses import AUTH
 from server.schemas import Health, Me
 
 router = APIRouter(tags=["service"])
@@ -21,7 +22,7 @@ def health(request: Request, settings: SettingsDep, supervisor: SupervisorDep) -
     )
 
 
-@router.get("/me")
+@router.get("/me", responses=AUTH)
 def me(principal: PrincipalDep) -> Me:
     """Who the token (or its absence) signs in as, and whether it may change things."""
     who = require_viewer(principal)

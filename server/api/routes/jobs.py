@@ -13,6 +13,7 @@ from fastapi.responses import FileResponse
 from fastapi.sse import EventSourceResponse, ServerSentEvent
 
 from server.api.deps import OperatorDep, SessionDep, SettingsDep, SupervisorDep, ViewerDep
+from server.api.responses import AUTH, CONFLICT, NOT_FOUND
 from server.jobs import channel
 from server.jobs.broadcast import ALL_JOBS
 from server.jobs.metrics import job_metrics
@@ -20,17 +21,9 @@ from server.jobs.params import JobKind, PolicyRefError, validate_params
 from server.jobs.states import TERMINAL, JobState
 from server.jobs.store import create_job, list_events, list_jobs
 from server.models import Job
-from server.schemas import JobCreate, JobEventPublic, JobFile, JobPublic, JobsPublic, Problem
+from server.schemas import JobCreate, JobEventPublic, JobFile, JobPublic, JobsPublic
 
-router = APIRouter(prefix="/jobs", tags=["jobs"])
-
-Responses = dict[int | str, dict[str, Any]]
-NOT_FOUND: Responses = {404: {"model": Problem, "description": "No such job (or file)."}}
-CONFLICT: Responses = {409: {"model": Problem, "description": "The job's state does not allow this."}}
-AUTH: Responses = {
-    401: {"model": Problem, "description": "No valid token."},
-    403: {"model": Problem, "description": "Not an operator."},
-}
+router = APIRouter(prefix="/jobs", tags=["jobs"], responses=AUTH)
 
 
 def get_job(session: SessionDep, job_id: str) -> Job:
@@ -40,7 +33,7 @@ def get_job(session: SessionDep, job_id: str) -> Job:
     return job
 
 
-@router.post("", status_code=status.HTTP_201_CREATED, responses=AUTH)
+@router.post("", status_code=status.HTTP_201_CREATED)
 def submit_job(
     body: JobCreate, session: SessionDep, settings: SettingsDep, supervisor: SupervisorDep, who: OperatorDep
 ) -> JobPublic:
@@ -71,7 +64,7 @@ def submit_job(
     return JobPublic.of(job)
 
 
-@router.get("", responses=AUTH)
+@router.get("")
 def read_jobs(
     session: SessionDep,
     _: ViewerDep,
@@ -87,27 +80,27 @@ def read_jobs(
     return JobsPublic(items=[JobPublic.of(job) for job in jobs], count=count)
 
 
-@router.get("/{job_id}", responses={**NOT_FOUND, **AUTH})
+@router.get("/{job_id}", responses=NOT_FOUND)
 def read_job(session: SessionDep, _: ViewerDep, job_id: str) -> JobPublic:
     """One job."""
     return JobPublic.of(get_job(session, job_id))
 
 
-@router.post("/{job_id}/abort", responses={**NOT_FOUND, **CONFLICT, **AUTH})
+@router.post("/{job_id}/abort", responses={**NOT_FOUND, **CONFLICT})
 def abort_job(session: SessionDep, supervisor: SupervisorDep, who: OperatorDep, job_id: str) -> JobPublic:
     """Abort: stop cooperatively, then SIGTERM, then SIGKILL the worker's processes."""
     get_job(session, job_id)
     return JobPublic.of(supervisor.abort(job_id, who.who))
 
 
-@router.post("/{job_id}/reset", responses={**NOT_FOUND, **CONFLICT, **AUTH})
+@router.post("/{job_id}/reset", responses={**NOT_FOUND, **CONFLICT})
 def reset_job(session: SessionDep, supervisor: SupervisorDep, who: OperatorDep, job_id: str) -> JobPublic:
     """The operator freed the stuck scraper: re-home and resume the interrupted pass."""
     get_job(session, job_id)
     return JobPublic.of(supervisor.reset(job_id, who.who))
 
 
-@router.get("/{job_id}/events", responses={**NOT_FOUND, **AUTH})
+@router.get("/{job_id}/events", responses=NOT_FOUND)
 def read_events(
     session: SessionDep,
     _: ViewerDep,
@@ -120,14 +113,14 @@ def read_events(
     return [JobEventPublic.of(event) for event in list_events(session, job_id, after=after, limit=limit)]
 
 
-@router.get("/{job_id}/metrics", responses={**NOT_FOUND, **AUTH})
+@router.get("/{job_id}/metrics", responses=NOT_FOUND)
 def read_metrics(session: SessionDep, _: ViewerDep, job_id: str) -> dict[str, Any]:
     """Training: evaluations per seed, stages and the mean curve; scraping: per pass; evaluation: per episode."""
     job = get_job(session, job_id)
     return job_metrics(job.kind, Path(job.run_dir), job.params)
 
 
-@router.get("/{job_id}/files", responses={**NOT_FOUND, **AUTH})
+@router.get("/{job_id}/files", responses=NOT_FOUND)
 def read_files(session: SessionDep, _: ViewerDep, job_id: str) -> list[JobFile]:
     """The files the job wrote (models, recordings, summaries, logs)."""
     job = get_job(session, job_id)
@@ -150,7 +143,7 @@ def read_files(session: SessionDep, _: ViewerDep, job_id: str) -> list[JobFile]:
     return files
 
 
-@router.get("/{job_id}/files/{file_path:path}", response_class=FileResponse, responses={**NOT_FOUND, **AUTH})
+@router.get("/{job_id}/files/{file_path:path}", response_class=FileResponse, responses=NOT_FOUND)
 def download_file(session: SessionDep, _: ViewerDep, job_id: str, file_path: str) -> FileResponse:
     """One of the job's files; nothing outside the job's directory."""
     job = get_job(session, job_id)
@@ -198,7 +191,7 @@ def job_snapshot(request: Request, job_id: str) -> dict[str, Any]:
         return json.loads(JobPublic.of(get_job(session, job_id)).model_dump_json())  # type: ignore[no-any-return]
 
 
-@router.get("/{job_id}/stream", response_class=EventSourceResponse, responses={**NOT_FOUND, **AUTH})
+@router.get("/{job_id}/stream", response_class=EventSourceResponse, responses=NOT_FOUND)
 async def stream_job(
     request: Request, _: ViewerDep, snapshot: Annotated[dict[str, Any], Depends(job_snapshot)]
 ) -> AsyncIterator[ServerSentEvent]:
@@ -209,10 +202,10 @@ async def stream_job(
         yield event
 
 
-stream_router = APIRouter(tags=["jobs"])
+stream_router = APIRouter(tags=["jobs"], responses=AUTH)
 
 
-@stream_router.get("/stream", response_class=EventSourceResponse, responses=AUTH)
+@stream_router.get("/stream", response_class=EventSourceResponse)
 async def stream_all(request: Request, _: ViewerDep) -> AsyncIterator[ServerSentEvent]:
     """Server-sent events of every job's record as it changes (for live job lists)."""
     async for event in _stream(request, ALL_JOBS, [], until_ended=False):

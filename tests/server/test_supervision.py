@@ -1,0 +1,157 @@
+"""The supervisor with real worker processes: stuck scraper and reset, abort, dead workers, restarts."""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import signal
+import time
+
+from server.settings import Settings
+from tests.server.conftest import STUCK_SCRAPE, Api, running_service, wait_group_gone, worker_pid
+
+TRAIN_LONG = {"algo": "sac", "preset": "cpu", "steps": 50_000, "eval": {"every": 10_000, "episodes": 2}}
+
+
+def _kinds(api: Api, job_id: str) -> list[str]:
+    return [e["kind"] for e in api.events(job_id)]
+
+
+def test_a_stuck_scraper_needs_attention_and_reset_resumes_the_run_to_success(service: Api) -> None:
+    job = service.submit("scrape", STUCK_SCRAPE)
+    waiting = service.wait(job["id"], "needs_attention")
+    assert waiting["progress"]["run_state"] == "needs_attention"
+    assert (
+        "stuck" in waiting["progress"]["run_reason"] and "Free the scraper by hand" in waiting["progress"]["run_reason"]
+    )
+    stuck = [e for e in service.events(job["id"]) if e["kind"] == "stuck"]
+    assert stuck and "Free the scraper by hand" in stuck[0]["message"]
+
+    assert service.post(job["id"], "reset", role="viewer").status_code == 403  # viewers cannot
+    response = service.post(job["id"], "reset")
+    assert response.status_code == 200, response.text
+
+    done = service.wait(job["id"], "succeeded")
+    assert done["result"]["passes_done"] == 2  # the interrupted pass was redone, then region 2
+    events = service.events(job["id"])
+    transitions = [e["data"]["to"] for e in events if e["kind"] == "state"]
+    assert transitions == ["running", "needs_attention", "running", "succeeded"]
+    requested = next(e for e in events if e["kind"] == "reset_requested")
+    assert requested["by"] == "olive"
+    performed = next(e for e in events if e["kind"] == "reset")
+    assert performed["by"] == "olive" and performed["id"] > requested["id"]
+
+
+def test_abort_during_scraping_stops_the_run_safely_and_leaves_no_process(service: Api) -> None:
+    job = service.submit("scrape", {"policy": "scripted", "regions": 24, "passes": 5})
+    service.wait(job["id"], "running", until=lambda j: "region" in j["progress"])
+    pgid = worker_pid(job, service.settings)
+    response = service.post(job["id"], "abort")
+    assert response.status_code == 200 and response.json()["abort_requested_by"] == "olive"
+    done = service.wait(job["id"], "aborted")
+    assert done["exit_reason"] == "aborted by olive"
+    assert done["result"]["passes_done"] < 120
+    assert wait_group_gone(pgid)
+    kinds = _kinds(service, job["id"])
+    assert kinds.index("abort_requested") < kinds.index("abort")  # the run itself retreated and stopped
+    assert "signal" not in kinds  # cooperative: no signal was needed
+
+
+def test_abort_during_training_saves_and_stops_with_no_process_left(service: Api) -> None:
+    job = service.submit("train", TRAIN_LONG)
+    service.wait(job["id"], "running", until=lambda j: j["progress"].get("steps", 0) > 100, timeout=120)
+    pgid = worker_pid(job, service.settings)
+    assert service.post(job["id"], "abort").status_code == 200
+    done = service.wait(job["id"], "aborted", timeout=60)
+    assert "stop" in done["exit_reason"]
+    assert done["result"]["end"] == "stopped" and 100 < done["result"]["steps"] < 50_000
+    assert wait_group_gone(pgid)
+    files = {f["path"] for f in service.client.get(f"/api/jobs/{job['id']}/files").json()}
+    assert {"model_latest.zip", "config.yaml", "result.json", "progress.json"} <= files
+
+
+def test_abort_of_an_experiment_stops_every_seed(service: Api) -> None:
+    job = service.submit("train", {**TRAIN_LONG, "seeds": [0, 1], "workers": 2})
+    service.wait(
+        job["id"],
+        "running",
+        until=lambda j: len(j["progress"].get("seeds", {})) == 2 and j["progress"]["steps"] > 100,
+        timeout=120,
+    )
+    pgid = worker_pid(job, service.settings)
+    assert service.post(job["id"], "abort").status_code == 200
+    done = service.wait(job["id"], "aborted", timeout=90)
+    assert set(done["result"]["exit_codes"]) == {"0", "1"}
+    assert wait_group_gone(pgid)
+
+
+def test_a_worker_that_ignores_abort_is_terminated_then_killed(service: Api) -> None:
+    job = service.submit("scrape", STUCK_SCRAPE)
+    service.wait(job["id"], "needs_attention")
+    pgid = worker_pid(job, service.settings)
+    os.kill(pgid, signal.SIGSTOP)  # a hung worker: reads no command, handles no SIGTERM
+    try:
+        assert service.post(job["id"], "abort").status_code == 200
+        done = service.wait(job["id"], "aborted", timeout=30)
+    finally:
+        with contextlib.suppress(ProcessLookupError):
+            os.kill(pgid, signal.SIGCONT)
+    assert "SIGKILL" in done["exit_reason"]
+    signals = [e["message"] for e in service.events(job["id"]) if e["kind"] == "signal"]
+    assert [s.split()[0] for s in signals] == ["SIGTERM", "SIGKILL"]
+    assert wait_group_gone(pgid)
+
+
+def test_a_killed_worker_is_marked_failed_within_seconds(service: Api) -> None:
+    job = service.submit("scrape", STUCK_SCRAPE)
+    service.wait(job["id"], "needs_attention")
+    os.kill(worker_pid(job, service.settings), signal.SIGKILL)
+    killed_at = time.monotonic()
+    done = service.wait(job["id"], "failed", timeout=10)
+    assert time.monotonic() - killed_at < 5
+    assert "killed by SIGKILL" in done["exit_reason"]
+    assert [e["data"]["to"] for e in service.events(job["id"]) if e["kind"] == "state"][-1] == "failed"
+
+
+def test_a_restarted_service_reattaches_to_a_running_job(settings: Settings) -> None:
+    with running_service(settings) as api:
+        job = api.submit("scrape", STUCK_SCRAPE)
+        api.wait(job["id"], "needs_attention")
+        pid = worker_pid(job, settings)
+    os.kill(pid, 0)  # the service stopped; the run did not
+    with running_service(settings) as api:
+        assert api.job(job["id"])["state"] == "needs_attention"
+        assert "reattached" in _kinds(api, job["id"])
+        assert api.post(job["id"], "reset").status_code == 200
+        done = api.wait(job["id"], "succeeded")
+        assert done["result"]["passes_done"] == 2
+        kinds = _kinds(api, job["id"])
+        assert kinds.count("stuck") == 1 and kinds.count("submitted") == 1  # nothing recorded twice
+
+
+def test_a_job_that_died_while_the_service_was_down_is_marked_failed(settings: Settings) -> None:
+    with running_service(settings) as api:
+        job = api.submit("scrape", STUCK_SCRAPE)
+        api.wait(job["id"], "needs_attention")
+        pid = worker_pid(job, settings)
+    os.kill(pid, signal.SIGKILL)
+    os.waitpid(pid, 0)  # it was this test process's child
+    with running_service(settings) as api:
+        done = api.job(job["id"])
+        assert done["state"] == "failed"
+        assert "while the service was down" in done["exit_reason"]
+
+
+def test_a_job_that_finished_while_the_service_was_down_keeps_its_result(settings: Settings) -> None:
+    from server.jobs import channel
+
+    with running_service(settings) as api:
+        job = api.submit("scrape", STUCK_SCRAPE)
+        api.wait(job["id"], "needs_attention")
+        pid = worker_pid(job, settings)
+    channel.send_command(settings.jobs_dir.resolve() / job["id"], "reset", "olive")  # as if by hand
+    os.waitpid(pid, 0)
+    with running_service(settings) as api:
+        done = api.job(job["id"])
+        assert done["state"] == "succeeded" and done["result"]["passes_done"] == 2
+        assert "reset" in _kinds(api, job["id"])  # its messages were read after the restart
