@@ -11,6 +11,7 @@ from fastapi import FastAPI, Request, status
 from fastapi.responses import JSONResponse
 
 from server import __version__
+from server.api.cache import ResponseCache
 from server.api.main import api_router
 from server.db import make_engine, make_session_factory, migrate
 from server.jobs.broadcast import Broadcaster
@@ -38,6 +39,8 @@ def create_app(settings: Settings | None = None, executor: Executor | None = Non
         engine = make_engine(settings.sqlalchemy_url)
         app.state.schema_revision = migrate(engine)
         app.state.sessions = make_session_factory(engine)
+        app.state.response_cache = ResponseCache()
+        app.state.response_cache.watch(app.state.sessions)
         app.state.broadcaster = Broadcaster()
         app.state.supervisor = Supervisor(
             settings, app.state.sessions, executor or LocalProcessExecutor(), app.state.broadcaster, _snapshot

@@ -42,6 +42,7 @@ class Settings(BaseSettings):
     kill_grace_s: Annotated[float, Field(gt=0, le=600)] = 5.0
     heartbeat_timeout_s: Annotated[float, Field(gt=0, le=3600)] = 60.0
     poll_interval_s: Annotated[float, Field(gt=0, le=5)] = 0.1
+    worker_nice: Annotated[int, Field(ge=0, le=19, description="Workers' niceness: requests before jobs.")] = 10
 
     @model_validator(mode="after")
     def _safe(self) -> Self:

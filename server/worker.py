@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import json
 import logging
+import os
 import signal
 import sys
 import threading
@@ -169,6 +170,13 @@ def main(argv: list[str]) -> int:
         print("usage: python -m server.worker <job directory>", file=sys.stderr)
         return 2
     run_dir = Path(argv[0]).resolve()
+    # Below the web process's priority: requests stay fast while jobs use every core.
+    os.nice(int(os.environ.get("SCRAPELAB_WORKER_NICE", "0")))
+    threads = os.environ.get("SCRAPELAB_TORCH_THREADS")
+    if threads:
+        import torch
+
+        torch.set_num_threads(int(threads))
     job = json.loads((run_dir / channel.JOB_FILE).read_text())
     channel.Heartbeat(run_dir).start()
     sink = channel.MessageWriter(run_dir)

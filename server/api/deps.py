@@ -1,8 +1,13 @@
-"""Dependencies of the routes, declared once as ``Annotated`` aliases."""
+"""Dependencies of the routes, declared once as ``Annotated`` aliases.
+
+They are ``async`` because they only read request state: a sync dependency costs a trip through
+the thread pool on every request. The session they yield is used by the route, in the event loop
+for reads (SQLite in WAL mode: a reader never waits for a writer) and in the thread pool for writes.
+"""
 
 from __future__ import annotations
 
-from collections.abc import Iterator
+from collections.abc import AsyncIterator
 from typing import Annotated
 
 from fastapi import Depends, HTTPException, Query, Request, status
@@ -16,17 +21,17 @@ from server.settings import Settings
 bearer = HTTPBearer(auto_error=False, description="An API token: `Authorization: Bearer <token>`.")
 
 
-def get_settings(request: Request) -> Settings:
+async def get_settings(request: Request) -> Settings:
     settings: Settings = request.app.state.settings
     return settings
 
 
-def get_session(request: Request) -> Iterator[Session]:
+async def get_session(request: Request) -> AsyncIterator[Session]:
     with request.app.state.sessions() as session:
         yield session
 
 
-def get_supervisor(request: Request) -> Supervisor:
+async def get_supervisor(request: Request) -> Supervisor:
     supervisor: Supervisor = request.app.state.supervisor
     return supervisor
 
@@ -36,7 +41,7 @@ SessionDep = Annotated[Session, Depends(get_session)]
 SupervisorDep = Annotated[Supervisor, Depends(get_supervisor)]
 
 
-def get_principal(
+async def get_principal(
     settings: SettingsDep,
     credentials: Annotated[HTTPAuthorizationCredentials | None, Depends(bearer)],
     token: Annotated[str | None, Query(description="The API token, for clients that cannot set headers.")] = None,
@@ -55,7 +60,7 @@ def get_principal(
 PrincipalDep = Annotated[Principal | None, Depends(get_principal)]
 
 
-def require_viewer(principal: PrincipalDep) -> Principal:
+async def require_viewer(principal: PrincipalDep) -> Principal:
     if principal is None:
         raise HTTPException(
             status.HTTP_401_UNAUTHORIZED,
@@ -65,7 +70,7 @@ def require_viewer(principal: PrincipalDep) -> Principal:
     return principal
 
 
-def require_operator(principal: PrincipalDep) -> Principal:
+async def require_operator(principal: PrincipalDep) -> Principal:
     if principal is None or principal is ANONYMOUS:
         raise HTTPException(
             status.HTTP_401_UNAUTHORIZED,

@@ -32,6 +32,7 @@ from server.settings import Settings
 logger = logging.getLogger("scrapelab.supervisor")
 
 ABORT_ASKED, ABORT_TERM, ABORT_KILL = 1, 2, 3
+PROGRESS_WRITE_PERIOD_S = 1.0
 # Run states of a scraping run that are "running" for the job (needs_attention is its own state).
 _RESUMED = "resumed"
 
@@ -56,6 +57,9 @@ class Supervisor:
         self.snapshot = snapshot
         self._handles: dict[str, WorkerHandle] = {}
         self._hung: dict[str, str] = {}
+        self._offsets: dict[str, int] = {}  # read positions in messages.jsonl, ahead of the stored ones
+        self._progress: dict[str, dict[str, Any]] = {}
+        self._written: dict[str, float] = {}
         self._lock = threading.RLock()
         self._wake = threading.Event()
         self._stopping = threading.Event()
@@ -95,6 +99,7 @@ class Supervisor:
                     )
                     logger.info("re-attached job %s (worker %s)", job.id, handle.worker_id)
                 else:
+                    self._drain(session, job, final=True)
                     self._finish(session, job, ExitStatus(code=None, known=False), after_restart=True)
             session.commit()
 
@@ -118,7 +123,7 @@ class Supervisor:
                 self._drain(session, job)
                 status = handle.poll()
                 if status is not None:
-                    self._drain(session, job)
+                    self._drain(session, job, final=True)
                     self._finish(session, job, status)
                     del self._handles[job_id]
                 else:
@@ -192,7 +197,11 @@ class Supervisor:
             return []
         query = select(Job).where(Job.state == JobState.queued.value).order_by(Job.created_at, Job.id).limit(free)
         threads = max(1, (os.cpu_count() or 1) // self.settings.max_concurrent_jobs)
-        env = {"SCRAPELAB_TORCH_THREADS": str(threads), "OMP_NUM_THREADS": str(threads)}
+        env = {
+            "SCRAPELAB_TORCH_THREADS": str(threads),
+            "OMP_NUM_THREADS": str(threads),
+            "SCRAPELAB_WORKER_NICE": str(self.settings.worker_nice),
+        }
         launched = list(session.scalars(query).all())
         for job in launched:
             try:
@@ -205,21 +214,49 @@ class Supervisor:
             transition(session, job, JobState.running, f"worker {handle.worker_id} started")
         return launched
 
-    def _drain(self, session: Session, job: Job) -> None:
-        messages, offset = channel.read_messages(Path(job.run_dir), job.messages_offset)
-        if offset != job.messages_offset:
-            job.messages_offset = offset
+    def _drain(self, session: Session, job: Job, final: bool = False) -> None:
+        """Apply the worker's new messages and pass them on to stream subscribers.
+
+        Events and state changes are written at once (with the read position, so that a restarted
+        service applies none twice). Progress and the read position alone are written at most every
+        ``PROGRESS_WRITE_PERIOD_S``: subscribers see every message live anyway, and a re-read of
+        progress or telemetry after a restart changes nothing.
+        """
+        offset = self._offsets.get(job.id, job.messages_offset)
+        messages, offset = channel.read_messages(Path(job.run_dir), offset)
+        self._offsets[job.id] = offset
+        progress = self._progress.setdefault(job.id, dict(job.progress or {}))
+        important = final
         for msg in messages:
-            self._apply(session, job, msg)
+            kind = msg.get("type")
+            if kind == "progress":
+                progress.update({k: v for k, v in msg.items() if k not in ("v", "type")})
+            elif kind == "state":
+                progress.update(run_state=str(msg.get("state", "")), run_reason=str(msg.get("reason", "")))
+                self._apply(session, job, msg)
+                important = True
+            elif kind in ("event", "result"):
+                self._apply(session, job, msg)
+                important = True
             self.broadcaster.publish(job.id, msg)
-        if any(msg.get("type") != "telemetry" for msg in messages):
+        now = time.monotonic()
+        if important or now - self._written.get(job.id, float("-inf")) >= PROGRESS_WRITE_PERIOD_S:
+            self._written[job.id] = now
+            if progress != job.progress:
+                job.progress = dict(progress)
+                job.updated_at = time.time()
+            if offset != job.messages_offset:
+                job.messages_offset = offset
+        if important:
             job.updated_at = time.time()
+        if final:
+            for table in (self._offsets, self._progress, self._written):
+                table.pop(job.id, None)
 
     def _apply(self, session: Session, job: Job, msg: dict[str, Any]) -> None:
         kind = msg.get("type")
         if kind == "state":
             run_state = str(msg.get("state", ""))
-            job.progress = {**job.progress, "run_state": run_state, "run_reason": str(msg.get("reason", ""))}
             try:
                 if run_state == JobState.needs_attention.value and job.state == JobState.running.value:
                     transition(session, job, JobState.needs_attention, str(msg.get("reason", "")))
@@ -230,9 +267,6 @@ class Supervisor:
         elif kind == "event":
             data = {k: v for k, v in msg.items() if k not in ("v", "type", "t", "kind", "message", "by")}
             add_event(session, job, str(msg.get("kind", "event")), str(msg.get("message", "")), msg.get("by"), data)
-        elif kind == "progress":
-            fields = {k: v for k, v in msg.items() if k not in ("v", "type")}
-            job.progress = {**job.progress, **fields}
         elif kind == "result" and "state" in msg:
             job.result = msg.get("summary")
 

@@ -3,7 +3,7 @@ from __future__ import annotations
 from fastapi import APIRouter, Request
 
 from server import __version__
-from server.api.deps import PrincipalDep, SettingsDep, SupervisorDep, require_viewer
+from server.api.deps import SettingsDep, SupervisorDep, ViewerDep
 from server.api.responses import AUTH
 from server.schemas import Health, Me
 
@@ -11,7 +11,7 @@ router = APIRouter(tags=["service"])
 
 
 @router.get("/health")
-def health(request: Request, settings: SettingsDep, supervisor: SupervisorDep) -> Health:
+async def health(request: Request, settings: SettingsDep, supervisor: SupervisorDep) -> Health:
     """Is the service up, at which schema revision, how busy."""
     return Health(
         status="ok",
@@ -23,7 +23,6 @@ def health(request: Request, settings: SettingsDep, supervisor: SupervisorDep) -
 
 
 @router.get("/me", responses=AUTH)
-def me(principal: PrincipalDep) -> Me:
+async def me(who: ViewerDep) -> Me:
     """Who the token (or its absence) signs in as, and whether it may change things."""
-    who = require_viewer(principal)
     return Me(who=who.who, role=who.role.name, can_write=who.role.name != "viewer")  # type: ignore[arg-type]

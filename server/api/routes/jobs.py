@@ -9,7 +9,7 @@ from typing import Annotated, Any
 
 from fastapi import APIRouter, Depends, HTTPException, Query, Request, status
 from fastapi.exceptions import RequestValidationError
-from fastapi.responses import FileResponse
+from fastapi.responses import FileResponse, Response
 from fastapi.sse import EventSourceResponse, ServerSentEvent
 
 from server.api.deps import OperatorDep, SessionDep, SettingsDep, SupervisorDep, ViewerDep
@@ -64,26 +64,37 @@ def submit_job(
     return JobPublic.of(job)
 
 
-@router.get("")
-def read_jobs(
+@router.get("", response_model=JobsPublic)
+async def read_jobs(
+    request: Request,
     session: SessionDep,
     _: ViewerDep,
     kind: JobKind | None = None,
     state: JobState | None = None,
     limit: Annotated[int, Query(ge=1, le=1000)] = 100,
     offset: Annotated[int, Query(ge=0)] = 0,
-) -> JobsPublic:
+) -> Response:
     """Jobs, newest first, filtered by kind and state."""
-    jobs, count = list_jobs(
-        session, kind.value if kind else None, state.value if state else None, limit=limit, offset=offset
-    )
-    return JobsPublic(items=[JobPublic.of(job) for job in jobs], count=count)
+
+    def render() -> bytes:
+        jobs, count = list_jobs(
+            session, kind.value if kind else None, state.value if state else None, limit=limit, offset=offset
+        )
+        return JobsPublic(items=[JobPublic.of(job) for job in jobs], count=count).model_dump_json().encode()
+
+    body = request.app.state.response_cache.get_or_render(("jobs", kind, state, limit, offset), render)
+    return Response(body, media_type="application/json")
 
 
-@router.get("/{job_id}", responses=NOT_FOUND)
-def read_job(session: SessionDep, _: ViewerDep, job_id: str) -> JobPublic:
+@router.get("/{job_id}", response_model=JobPublic, responses=NOT_FOUND)
+async def read_job(request: Request, session: SessionDep, _: ViewerDep, job_id: str) -> Response:
     """One job."""
-    return JobPublic.of(get_job(session, job_id))
+
+    def render() -> bytes:
+        return JobPublic.of(get_job(session, job_id)).model_dump_json().encode()
+
+    body = request.app.state.response_cache.get_or_render(("job", job_id), render)
+    return Response(body, media_type="application/json")
 
 
 @router.post("/{job_id}/abort", responses={**NOT_FOUND, **CONFLICT})
@@ -101,7 +112,7 @@ def reset_job(session: SessionDep, supervisor: SupervisorDep, who: OperatorDep, 
 
 
 @router.get("/{job_id}/events", responses=NOT_FOUND)
-def read_events(
+async def read_events(
     session: SessionDep,
     _: ViewerDep,
     job_id: str,
