@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import logging
 from pathlib import Path
 from typing import Any
 
@@ -54,6 +55,7 @@ def migrate(engine: Engine) -> str:
     Refuses a database that has tables but no migration history (not made by scrapelab), and one
     migrated by a newer scrapelab (a revision this version does not know).
     """
+    logging.getLogger("alembic").setLevel(logging.WARNING)  # its plugin chatter is not news
     config = alembic_config()
     script = ScriptDirectory.from_config(config)
     with engine.begin() as connection:

@@ -1,0 +1,36 @@
+# The scrapelab service: REST API, dashboard and job runner, with SQLite in the /data volume.
+#
+#   docker build -t scrapelab .
+#   docker run -p 8000:8000 -v scrapelab-data:/data \
+#       -e SCRAPELAB_API_TOKENS="operator:<secret>:alice,viewer:<secret>" scrapelab
+#
+# Listening beyond loopback (as a container must) needs API tokens: without them the service
+# refuses to start and says so. PostgreSQL instead of SQLite: -e SCRAPELAB_DATABASE_URL=postgresql+psycopg://...
+FROM python:3.11-slim
+
+ENV PYTHONUNBUFFERED=1 \
+    PYTHONDONTWRITEBYTECODE=1 \
+    PIP_NO_CACHE_DIR=1 \
+    PIP_DISABLE_PIP_VERSION_CHECK=1 \
+    SCRAPELAB_DATA_DIR=/data \
+    SCRAPELAB_HOST=0.0.0.0 \
+    SCRAPELAB_PORT=8000
+
+WORKDIR /app
+# torch first, from PyTorch's CPU index: PyPI's Linux torch is a multi-GB CUDA build.
+RUN pip install --index-url https://download.pytorch.org/whl/cpu "torch==2.13.0"
+COPY pyproject.toml README.md ./
+COPY scrapelab ./scrapelab
+COPY workflows ./workflows
+COPY server ./server
+COPY web ./web
+RUN pip install ".[postgres]" \
+    && useradd --create-home --uid 10001 scrapelab \
+    && mkdir -p /data && chown scrapelab /data
+
+USER scrapelab
+VOLUME ["/data"]
+EXPOSE 8000
+HEALTHCHECK --interval=30s --timeout=5s --start-period=30s \
+    CMD python -c "import urllib.request; urllib.request.urlopen('http://127.0.0.1:8000/api/health', timeout=4)"
+CMD ["scrapelab", "serve"]
