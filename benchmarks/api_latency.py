@@ -132,7 +132,12 @@ def main() -> None:
             busy = asyncio.run(
                 load(base, [*paths, f"/api/jobs/{train}", f"/api/jobs/{scrape}"], args.rate, args.seconds)
             )
-            running = [client.get(f"/api/jobs/{j}").json()["state"] for j in (train, scrape)]
+            records = [client.get(f"/api/jobs/{j}").json() for j in (train, scrape)]
+            running = {
+                "states": [r["state"] for r in records],
+                "train_steps_per_s": records[0]["progress"].get("steps_per_s"),
+                "scrape_region": records[1]["progress"].get("region"),
+            }
             for job in (train, scrape):
                 client.post(f"/api/jobs/{job}/abort")
         finally:
@@ -146,7 +151,7 @@ def main() -> None:
         "seconds_per_phase": args.seconds,
         "jobs_in_database": args.history + 2,
         "idle_service": idle,
-        "two_jobs_running": {**busy, "jobs_still_running_at_end": running},
+        "two_jobs_running": {**busy, "jobs_at_end": running},
         "p99_ratio_busy_vs_idle": round(busy["p99_ms"] / idle["p99_ms"], 2),
         "aim_p99_under_20_ms": busy["p99_ms"] < 20.0,
     }

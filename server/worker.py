@@ -8,6 +8,7 @@ operator when stuck, and the restarted service re-attaches to it.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import logging
 import os
@@ -161,6 +162,19 @@ def combine_progress(per_seed: dict[str, dict[str, Any]], seeds: int) -> dict[st
     }
 
 
+def lower_priority(nice: int) -> None:
+    """Below the web process: requests stay fast while jobs use every core.
+
+    .. warning:: A worker leads its own session, and Linux's autogroup scheduler shares the CPU
+       between sessions before it looks at niceness: the session's own nice value must be set too.
+    """
+    if nice <= 0:
+        return
+    os.nice(nice)
+    with contextlib.suppress(OSError):  # without the autogroup scheduler, the niceness alone counts
+        Path("/proc/self/autogroup").write_text(f"{nice}\n")
+
+
 RUNNERS = {"scrape": run_scrape_job, "train": run_train_job, "evaluate": run_evaluate_job}
 
 
@@ -170,8 +184,7 @@ def main(argv: list[str]) -> int:
         print("usage: python -m server.worker <job directory>", file=sys.stderr)
         return 2
     run_dir = Path(argv[0]).resolve()
-    # Below the web process's priority: requests stay fast while jobs use every core.
-    os.nice(int(os.environ.get("SCRAPELAB_WORKER_NICE", "0")))
+    lower_priority(int(os.environ.get("SCRAPELAB_WORKER_NICE", "0")))
     threads = os.environ.get("SCRAPELAB_TORCH_THREADS")
     if threads:
         import torch
