@@ -67,7 +67,7 @@ def serving(service_settings: Settings) -> Iterator[str]:
 
 def _fuzz(operation: schemathesis.APIOperation, headers: dict[str, str]) -> None:
     @given(case=operation.as_strategy())
-    @settings(max_examples=30, deadline=None, suppress_health_check=list(HealthCheck), database=None)
+    @settings(max_examples=50, deadline=None, suppress_health_check=list(HealthCheck), database=None)
     def check(case: schemathesis.Case) -> None:
         case.headers = {**(case.headers or {}), **headers}
         case.call_and_validate(checks=CHECKS)

@@ -72,7 +72,7 @@ async def read_jobs(
     kind: JobKind | None = None,
     state: JobState | None = None,
     limit: Annotated[int, Query(ge=1, le=1000)] = 100,
-    offset: Annotated[int, Query(ge=0)] = 0,
+    offset: Annotated[int, Query(ge=0, le=2**31)] = 0,
 ) -> Response:
     """Jobs, newest first, filtered by kind and state."""
 
@@ -116,7 +116,7 @@ async def read_events(
     session: SessionDep,
     _: ViewerDep,
     job_id: str,
-    after: Annotated[int, Query(ge=0, description="Only events with a larger id.")] = 0,
+    after: Annotated[int, Query(ge=0, le=2**62, description="Only events with a larger id.")] = 0,
     limit: Annotated[int, Query(ge=1, le=10_000)] = 1000,
 ) -> list[JobEventPublic]:
     """The job's events, oldest first: state changes, safety events, who acted."""
