@@ -23,9 +23,29 @@ SMALL_SCRAPE: dict[str, Any] = {"policy": "scripted", "regions": 2, "passes": 1}
 STUCK_SCRAPE: dict[str, Any] = {**SMALL_SCRAPE, "faults": [{"region": 0, "pass": 0}]}
 
 
+def test_database_url() -> str | None:
+    """With ``SCRAPELAB_TEST_POSTGRES`` (a server URL, e.g. ``postgresql+psycopg://postgres@/postgres?host=/tmp``),
+    a fresh PostgreSQL database for each service; otherwise None: SQLite in the data directory."""
+    base = os.environ.get("SCRAPELAB_TEST_POSTGRES")
+    if not base:
+        return None
+    import uuid
+
+    from sqlalchemy import create_engine, text
+    from sqlalchemy.engine import make_url
+
+    name = f"scrapelab_test_{uuid.uuid4().hex[:10]}"
+    admin = create_engine(base, isolation_level="AUTOCOMMIT")
+    with admin.connect() as connection:
+        connection.execute(text(f'CREATE DATABASE "{name}"'))
+    admin.dispose()
+    return make_url(base).set(database=name).render_as_string(hide_password=False)
+
+
 def make_settings(data_dir: Path, **overrides: Any) -> Settings:
     values: dict[str, Any] = {
         "data_dir": data_dir,
+        "database_url": test_database_url(),
         "api_tokens": TOKEN_SETTING,
         "poll_interval_s": 0.05,
         "abort_grace_s": 3.0,

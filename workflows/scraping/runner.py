@@ -41,16 +41,37 @@ def make_policy(params: ScrapeParams, robot: SimulatedScrapingRobot) -> Policy:
     return load_policy(path).for_env(robot.env)
 
 
+def with_telemetry(sink: Sink | None, telemetry: Sink, robot: SimulatedScrapingRobot) -> Sink:
+    """Every message to ``sink`` and to ``telemetry``; telemetry frames also carry the pass's goal
+    (world frame, m), which viewers draw and the protocol does not send."""
+
+    def send(msg: dict[str, Any]) -> None:
+        if sink is not None:
+            sink(msg)
+        if msg["type"] == "telemetry" and robot.env.task.goal is not None:
+            msg = {**msg, "goal": [round(float(x), 6) for x in robot.env.task.goal]}
+        telemetry(msg)
+
+    return send
+
+
 def run_scrape(
     params: ScrapeParams,
     out_dir: Path | None = None,
     sink: Sink | None = None,
     commands: CommandQueue | None = None,
     telemetry_every: int = 1,
+    telemetry: Sink | None = None,
 ) -> dict[str, Any]:
-    """Run the whole procedure; the summary also goes to ``out_dir/summary.json``."""
+    """Run the whole procedure; the summary also goes to ``out_dir/summary.json``.
+
+    ``telemetry`` (e.g. a Rerun recorder's or a viser view's non-blocking ``sink``) gets every
+    message too, telemetry frames with the pass's goal added.
+    """
     robot = make_robot(params)
     policy = make_policy(params, robot)
+    if telemetry is not None:
+        sink = with_telemetry(sink, telemetry, robot)
     run = ScrapingRun(params, robot, policy, sink=sink, commands=commands, telemetry_every=telemetry_every)
     try:
         summary = run.run()

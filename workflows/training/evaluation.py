@@ -15,6 +15,16 @@ class Policy(Protocol):
     ) -> tuple[np.ndarray, Any]: ...
 
 
+class EpisodeObserver(Protocol):
+    """Watches evaluation episodes as they run (telemetry: ``workflows.telemetry.EvaluationFeed``)."""
+
+    def on_reset(self, env: gym.Env, episode: int, seed: int) -> None: ...
+
+    def on_step(self, env: gym.Env, reward: float, info: dict[str, Any]) -> None: ...
+
+    def on_episode_end(self, env: gym.Env, result: dict[str, Any]) -> None: ...
+
+
 @dataclass
 class EvalResult:
     success_rate: float
@@ -30,11 +40,15 @@ class EvalResult:
         return data
 
 
-def evaluate(policy: Policy, env: gym.Env, episodes: int, seed: int = 10_000) -> EvalResult:
+def evaluate(
+    policy: Policy, env: gym.Env, episodes: int, seed: int = 10_000, observer: EpisodeObserver | None = None
+) -> EvalResult:
     """Run ``episodes`` episodes with seeds ``seed, seed+1, ...`` (the same set at every evaluation)."""
     per_episode = []
     for episode in range(episodes):
         obs, _ = env.reset(seed=seed + episode)
+        if observer is not None:
+            observer.on_reset(env, episode, seed + episode)
         total, length, done = 0.0, 0, False
         info: dict[str, Any] = {}
         while not done:
@@ -43,6 +57,8 @@ def evaluate(policy: Policy, env: gym.Env, episodes: int, seed: int = 10_000) ->
             total += float(reward)
             length += 1
             done = terminated or truncated
+            if observer is not None:
+                observer.on_step(env, float(reward), info)
         per_episode.append(
             {
                 "seed": seed + episode,
@@ -52,6 +68,8 @@ def evaluate(policy: Policy, env: gym.Env, episodes: int, seed: int = 10_000) ->
                 "powder_removed": 1.0 - float(info.get("powder_remaining", 1.0)),
             }
         )
+        if observer is not None:
+            observer.on_episode_end(env, per_episode[-1])
     return EvalResult(
         success_rate=float(np.mean([e["success"] for e in per_episode])),
         mean_return=float(np.mean([e["return"] for e in per_episode])),

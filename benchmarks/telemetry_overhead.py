@@ -1,0 +1,168 @@
+"""Control steps per second of a scraping run with telemetry off, and with both streams on.
+
+"On" is what a supervised job has: a Rerun recording written to a file and streamed to a local
+Rerun gRPC server (another process, as the service runs one), and a live viser view; both hosted
+either on threads of the run's process (``thread``) or each in a child process
+(``process``, :class:`workflows.telemetry.subprocess_host.SubprocessConsumer`). The two are
+timed in interleaved rounds in the same process run, in alternating order (this machine is shared
+and noisy: a process busy on the other core alone slows a run by up to a quarter), and the ratio is
+taken per round; the median over rounds is reported, with the quartiles. The rate is the run's own
+(``control_steps / duration_s`` of its summary): set-up and closing of the telemetry are reported
+apart, as are frames written and dropped (a frame the recorder could not keep up with is dropped,
+never waited for).
+
+    python benchmarks/telemetry_overhead.py --rounds 20 --regions 4 --passes 2 [--hosting thread process]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import socket
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from workflows.scraping.params import ScrapeParams
+from workflows.scraping.runner import run_scrape
+from workflows.telemetry import fan_out, recorder_for_scrape, view_for_scrape
+from workflows.telemetry.subprocess_host import SubprocessConsumer
+
+_GRPC_SERVER = """
+import sys, time
+import rerun as rr
+hub = rr.RecordingStream("scrapelab-service")
+hub.serve_grpc(grpc_port=int(sys.argv[1]))
+print("ready", flush=True)
+sys.stdin.read()  # until the benchmark closes the pipe
+"""
+
+
+def free_port() -> int:
+    with socket.socket() as probe:
+        probe.bind(("127.0.0.1", 0))
+        return int(probe.getsockname()[1])
+
+
+def start_grpc_server() -> tuple[subprocess.Popen[str], str]:
+    port = free_port()
+    server = subprocess.Popen(
+        [sys.executable, "-c", _GRPC_SERVER, str(port)], stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True
+    )
+    assert server.stdout is not None and server.stdout.readline().strip() == "ready", "the gRPC server did not start"
+    return server, f"rerun+http://127.0.0.1:{port}/proxy"
+
+
+def run_off(params: ScrapeParams) -> dict[str, Any]:
+    summary = run_scrape(params)
+    return {"steps_per_s": summary["control_steps"] / summary["duration_s"], "steps": summary["control_steps"]}
+
+
+def run_on(params: ScrapeParams, out: Path, grpc_url: str, hosting: str) -> dict[str, Any]:
+    start = time.perf_counter()
+    recorder: Any
+    view: Any
+    if hosting == "process":
+        recorder = SubprocessConsumer(recorder_for_scrape, params, out / "recording.rrd", grpc_url=grpc_url)
+        view = SubprocessConsumer(view_for_scrape, params, port=free_port())
+    else:
+        recorder = recorder_for_scrape(params, out / "recording.rrd", grpc_url=grpc_url)
+        view = view_for_scrape(params, port=free_port())
+    setup = time.perf_counter() - start
+    time.sleep(0.5)  # a job opens its telemetry before the robot moves: the URDF's meshes are sent by then
+    summary = run_scrape(params, telemetry=fan_out(recorder.sink, view.sink))
+    start = time.perf_counter()
+    recorder.close()
+    view.close()
+    close = time.perf_counter() - start
+    if hosting == "process":
+        rec_info, view_info = recorder.info, view.info
+        written, drawn = rec_info["frames_written"], view_info["frames_shown"]
+        dropped = recorder.dropped_total + sum(rec_info["dropped"].values())
+    else:
+        written, drawn, dropped = recorder.frames_written, view.frames_shown, recorder.dropped_total
+    return {
+        "steps_per_s": summary["control_steps"] / summary["duration_s"],
+        "steps": summary["control_steps"],
+        "setup_s": setup,
+        "close_s": close,
+        "frames_recorded": written,
+        "dropped_recorder": dropped,
+        "frames_drawn": drawn,
+        "worker_cpu_s": recorder.busy_s + view.busy_s,  # in the run's process
+        "rrd_bytes": (out / "recording.rrd").stat().st_size,
+    }
+
+
+def summarise(rows: list[dict[str, Any]]) -> dict[str, Any]:
+    ratios = [r["ratio"] for r in rows]
+    return {
+        "on_steps_per_s": round(statistics.median(r["on"]["steps_per_s"] for r in rows), 1),
+        "on_over_off": round(statistics.median(ratios), 3),
+        "on_over_off_quartiles": [round(q, 3) for q in statistics.quantiles(ratios, n=4)[::2]],
+        "ratio_per_round": [round(x, 3) for x in ratios],
+        "telemetry_setup_s": round(statistics.median(r["on"]["setup_s"] for r in rows), 2),
+        "telemetry_close_s": round(statistics.median(r["on"]["close_s"] for r in rows), 2),
+        "cpu_s_in_run_process_per_run": round(statistics.median(r["on"]["worker_cpu_s"] for r in rows), 3),
+        "frames_recorded_per_run": sorted({r["on"]["frames_recorded"] for r in rows}),
+        "frames_dropped_total": sum(r["on"]["dropped_recorder"] for r in rows),
+        "viser_frames_drawn_per_run": [r["on"]["frames_drawn"] for r in rows],
+        "rrd_mib": round(rows[-1]["on"]["rrd_bytes"] / 2**20, 2),
+    }
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--rounds", type=int, default=20)
+    parser.add_argument("--regions", type=int, default=4)
+    parser.add_argument("--passes", type=int, default=2)
+    parser.add_argument("--policy", default="scripted", help="'scripted', 'default' (shipped TQC) or a policy path")
+    parser.add_argument("--hosting", nargs="+", choices=["thread", "process"], default=["thread"])
+    args = parser.parse_args()
+    torch.set_num_threads(1)
+    params = ScrapeParams(policy=args.policy, regions=args.regions, passes=args.passes)
+    server, grpc_url = start_grpc_server()
+    rows: dict[str, list[dict[str, Any]]] = {hosting: [] for hosting in args.hosting}
+    offs: list[dict[str, Any]] = []
+    try:
+        run_off(params)  # warm-up: imports, policy load, URDF cache
+        with tempfile.TemporaryDirectory() as tmp:
+            for i in range(args.rounds):
+                for hosting in args.hosting:
+                    out = Path(tmp) / f"{hosting}{i}"
+                    if i % 2:  # alternate the order: drift of the machine's load cancels
+                        on = run_on(params, out, grpc_url, hosting)
+                        off = run_off(params)
+                    else:
+                        off = run_off(params)
+                        on = run_on(params, out, grpc_url, hosting)
+                    offs.append(off)
+                    rows[hosting].append({"off": off, "on": on, "ratio": on["steps_per_s"] / off["steps_per_s"]})
+    finally:
+        assert server.stdin is not None
+        server.stdin.close()
+        server.wait(timeout=30)
+    report: dict[str, Any] = {
+        "machine": f"{platform.machine()} Python {platform.python_version()}",
+        "cores_allowed": len(os.sched_getaffinity(0)),
+        "policy": args.policy,
+        "regions": args.regions,
+        "passes": args.passes,
+        "rounds": args.rounds,
+        "control_steps_per_run": offs[-1]["steps"],
+        "off_steps_per_s": round(statistics.median(o["steps_per_s"] for o in offs), 1),
+        **{hosting: summarise(hosting_rows) for hosting, hosting_rows in rows.items()},
+    }
+    print(json.dumps(report, indent=2))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,156 @@
+"""Telemetry never holds up the run: a stalled consumer loses frames, not time; hosting in a child."""
+
+import signal
+import subprocess
+import sys
+import textwrap
+import threading
+
+import numpy as np
+import pytest
+import rerun as rr
+
+from tests.telemetry.conftest import RERUN_BINARY, rerun_env, temporal_rows, tiny_params
+from workflows.scraping.runner import run_scrape
+from workflows.telemetry import BackgroundConsumer, ScrapeScene, fan_out, recorder_for_scrape
+from workflows.telemetry import rerun_layout as paths
+from workflows.telemetry.scene import ROBOT_BASE
+from workflows.telemetry.subprocess_host import SubprocessConsumer
+
+
+class Stalled(BackgroundConsumer):
+    """A consumer stuck on its first batch (a hung viewer, a full disk) until released."""
+
+    def __init__(self) -> None:
+        super().__init__(name="stalled", max_queue=20)
+        self.release = threading.Event()
+        self.start()
+
+    def handle(self, batch):
+        self.release.wait()
+
+
+def test_a_stalled_consumer_does_not_stall_the_run():
+    stalled = Stalled()
+    sunk: list[dict] = []
+    summary = run_scrape(tiny_params(), telemetry=fan_out(stalled.sink, sunk.append))
+    assert summary["state"] == "succeeded" and summary["passes_done"] == 2
+    assert stalled.dropped["telemetry"] > 0  # frames were dropped while it hung, the run went on
+    stalled.release.set()
+    stalled.close()
+    assert stalled.handled + stalled.dropped_total == len(sunk)
+
+
+def test_a_consumer_that_raises_is_logged_and_the_run_goes_on(caplog):
+    class Broken(BackgroundConsumer):
+        def handle(self, batch):
+            raise RuntimeError("viewer crashed")
+
+    broken = Broken(name="broken")
+    broken.start()
+    summary = run_scrape(tiny_params(), telemetry=broken.sink)
+    broken.close()
+    assert summary["state"] == "succeeded" and broken.errors > 0
+    assert "viewer crashed" in caplog.text
+
+
+def _matrix(transform) -> np.ndarray:
+    """4x4 matrix of a rerun Transform3D (translation and xyzw quaternion)."""
+    x, y, z, w = transform.quaternion.as_arrow_array()[0].values.to_numpy()
+    rotation = np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+        ]
+    )
+    matrix = np.eye(4)
+    matrix[:3, :3] = rotation
+    matrix[:3, 3] = transform.translation.as_arrow_array()[0].values.to_numpy()
+    return matrix
+
+
+def test_the_drawn_robot_stands_where_the_simulated_one_does(run_messages):
+    """The URDF placed at ROBOT_BASE and moved by a frame's joint angles puts the blade tip where the
+    simulation reported the TCP: the robot, the trail and the vial are drawn in one frame."""
+    scene = ScrapeScene.from_params(tiny_params())
+    tree = rr.urdf.UrdfTree.from_file_path(scene.urdf)
+    chain = [f"panda_joint{i}" for i in range(1, 9)] + ["panda_hand_joint", "scraper_grasp"]
+    chain += ["scraper_blade_joint", "scraper_tcp"]
+    frames = [m for m in run_messages if m["type"] == "telemetry"]
+    for frame in (frames[0], frames[-1]):
+        pose = np.eye(4)
+        pose[:3, 3] = ROBOT_BASE
+        for name in chain:
+            joint = tree.get_joint_by_name(name)
+            angle = frame["joints"][int(name[-1]) - 1] if name[:-1] == "panda_joint" and name[-1] < "8" else 0.0
+            pose = pose @ _matrix(joint.compute_transform(angle, clamp=False))
+        assert pose[:3, 3] == pytest.approx(frame["tcp"], abs=1e-4)
+
+
+def test_the_powder_cells_lie_on_the_inner_wall_at_their_sector_s_angle():
+    params = tiny_params()
+    centres = ScrapeScene.from_params(params).powder_centres().reshape(params.powder.sectors, params.powder.bands, 3)
+    angles = np.arctan2(centres[:, 0, 1], centres[:, 0, 0]) % (2 * np.pi)
+    assert np.allclose(angles, np.arange(params.powder.sectors) * 2 * np.pi / params.powder.sectors)
+    assert np.allclose(np.hypot(centres[..., 0], centres[..., 1]), params.vial.inner_radius, atol=5e-4)
+
+
+def test_every_goal_of_a_run_lies_in_the_drawn_goal_zone(run_messages):
+    centre, half = ScrapeScene.from_params(tiny_params()).goal_zone()
+    goals = np.array([m["goal"] for m in run_messages if m["type"] == "telemetry"])
+    assert len(np.unique(goals, axis=0)) == 2  # one per pass
+    assert np.all(np.abs(goals - centre) <= half + 1e-4)
+
+
+def test_a_recorder_in_a_child_process_records_the_run(tmp_path):
+    params = tiny_params()
+    path = tmp_path / "recording.rrd"
+    recorder = SubprocessConsumer(recorder_for_scrape, params, path)
+    assert recorder.info["path"] == str(path) and recorder.process.is_alive()
+    summary = run_scrape(params, telemetry=recorder.sink)
+    recorder.close()
+    assert recorder.info["frames_written"] == summary["control_steps"]
+    assert temporal_rows(path)[paths.FORCE] == summary["control_steps"]
+
+
+KILLED_PARENT = textwrap.dedent(
+    """
+    import sys
+    from workflows.scraping.params import ScrapeParams
+    from workflows.scraping.runner import run_scrape
+    from workflows.telemetry import fan_out, recorder_for_scrape
+    from workflows.telemetry.subprocess_host import SubprocessConsumer
+
+    if __name__ == "__main__":
+        params = ScrapeParams(policy="scripted", regions=24, passes=5)
+        recorder = SubprocessConsumer(recorder_for_scrape, params, sys.argv[1])
+        print("child", recorder.process.pid, flush=True)
+
+        def progress(msg):
+            if msg["type"] == "telemetry" and msg["step"] == 300:
+                print("moving", flush=True)
+
+        run_scrape(params, telemetry=fan_out(recorder.sink, progress))
+    """
+)
+
+
+def test_when_the_run_s_process_is_killed_the_child_completes_the_recording(tmp_path):
+    path = tmp_path / "recording.rrd"
+    script = tmp_path / "job.py"
+    script.write_text(KILLED_PARENT)
+    job = subprocess.Popen([sys.executable, str(script), str(path)], stdout=subprocess.PIPE, text=True)
+    assert job.stdout is not None
+    child = int(job.stdout.readline().split()[1])
+    assert job.stdout.readline().strip() == "moving"
+    job.send_signal(signal.SIGKILL)
+    job.wait(timeout=30)
+    # The child reads the end of its pipe, writes what it has and the file's footer, and exits.
+    waited = subprocess.run(["sh", "-c", f"while kill -0 {child} 2>/dev/null; do sleep 0.1; done"], timeout=60)
+    assert waited.returncode == 0
+    assert temporal_rows(path)[paths.FORCE] >= 100
+    verified = subprocess.run(
+        [RERUN_BINARY, "rrd", "verify", path], env=rerun_env(tmp_path), capture_output=True, text=True, timeout=120
+    )
+    assert verified.returncode == 0, verified.stderr

@@ -1,0 +1,207 @@
+"""The Rerun recording of a run: what it holds, read back with the installed rerun; killed and live."""
+
+import math
+import signal
+import subprocess
+import sys
+import textwrap
+
+import gymnasium as gym
+import pytest
+from rerun.chunk import RrdReader
+
+from tests.telemetry.conftest import (
+    RERUN_BINARY,
+    column,
+    free_port,
+    rerun_env,
+    static_entities,
+    temporal_rows,
+    tiny_params,
+)
+from workflows.scraping.runner import run_scrape
+from workflows.scripted import ScriptedScraper
+from workflows.telemetry import EvaluationFeed, RerunRecorder, ScrapeScene, recorder_for_scrape
+from workflows.telemetry import rerun_layout as paths
+from workflows.telemetry.rerun_recording import TRAIL_EVERY
+from workflows.training.evaluation import evaluate
+
+PER_FRAME = [
+    *(f"{paths.JOINTS}/panda_joint{i}" for i in range(1, 8)),
+    paths.TCP,
+    paths.FORCE_ARROW,
+    paths.FORCE,
+    paths.CONTACT,
+    paths.REGION_PASS,
+    paths.GOAL,
+]
+
+
+def test_a_run_s_recording_holds_every_frame_of_every_entity(tmp_path, run_messages):
+    path = tmp_path / "recording.rrd"
+    params = tiny_params()
+    recorder = recorder_for_scrape(params, path, name="tiny run")
+    summary = run_scrape(params, telemetry=recorder.sink)
+    recorder.close()
+
+    steps = summary["control_steps"]
+    assert recorder.frames_written == steps and recorder.dropped_total == 0
+    rows = temporal_rows(path)
+    for entity in PER_FRAME:
+        assert rows[entity] == steps, entity
+    assert rows[paths.TCP_TRAIL] == steps // TRAIL_EVERY
+    # The force series: Fx, Fy, Fz, |F| and the limit, as the run measured them.
+    telemetry = {m["step"]: m for m in run_messages if m["type"] == "telemetry"}
+    force = column(path, paths.FORCE, "Scalars:scalars")
+    for step in (1, steps // 2, steps):
+        fx, fy, fz = telemetry[step]["force"]
+        assert force[step] == pytest.approx([fx, fy, fz, math.sqrt(fx * fx + fy * fy + fz * fz), 20.0], abs=1e-9)
+    # The fingers are set once; the vial is placed at the start and after each turn (one, between 2 regions).
+    assert rows[f"{paths.JOINTS}/panda_finger_joint1"] == 1
+    assert rows[paths.VIAL] == 2
+    # The powder map at the start, then after each of the 2 passes.
+    assert rows[paths.POWDER] == 3
+    assert rows[paths.EVENT_LOG] == len(summary["events"])
+    assert rows[paths.STATE_LOG] == sum(1 for m in run_messages if m["type"] in ("state", "result"))
+    assert rows[paths.PROGRESS] == summary["passes_done"]
+    # The robot model, the glass, the goal zone and the series styles are static.
+    static = static_entities(path)
+    for link in ("panda_link0", "panda_link4", "panda_hand", "scraper_blade", "scraper_handle"):
+        assert f"{paths.ROBOT}/visual_geometries/{link}/visual_0" in static
+    assert {"/tf_static", paths.ROBOT_BASE, paths.GLASS, paths.GOAL_ZONE, paths.FORCE} <= static
+    # The default blueprint travels with the file, and the installed rerun verifies it.
+    assert RrdReader(path).blueprints()
+    verified = subprocess.run(
+        [RERUN_BINARY, "rrd", "verify", path], env=rerun_env(tmp_path), capture_output=True, text=True, timeout=120
+    )
+    assert verified.returncode == 0, verified.stderr
+
+
+def _quaternion_product(a, b):
+    """(x, y, z, w) quaternions."""
+    ax, ay, az, aw = a
+    bx, by, bz, bw = b
+    return [
+        aw * bx + ax * bw + ay * bz - az * by,
+        aw * by - ax * bz + ay * bw + az * bx,
+        aw * bz + ax * by - ay * bx + az * bw,
+        aw * bw - ax * bx - ay * by - az * bz,
+    ]
+
+
+def test_the_joint_transforms_follow_the_run_s_joint_angles(tmp_path, run_messages):
+    path = tmp_path / "recording.rrd"
+    recorder = RerunRecorder(path, scene=ScrapeScene.from_params(tiny_params()))
+    for msg in run_messages:
+        recorder.sink(msg)
+    recorder.close()
+    frames = [m for m in run_messages if m["type"] == "telemetry"]
+    recorded = {
+        step: q[0] for step, q in column(path, f"{paths.JOINTS}/panda_joint4", "Transform3D:quaternion").items()
+    }
+    assert sorted(recorded) == [f["step"] for f in frames]
+    # panda_joint4 (pybullet_data's panda.urdf): origin rpy (pi/2, 0, 0), turning about its z axis.
+    origin = [math.sin(math.pi / 4), 0.0, 0.0, math.cos(math.pi / 4)]
+    for frame in (frames[0], frames[len(frames) // 2], frames[-1]):
+        angle = frame["joints"][3]
+        expected = _quaternion_product(origin, [0.0, 0.0, math.sin(angle / 2), math.cos(angle / 2)])
+        assert recorded[frame["step"]] == pytest.approx(expected, abs=1e-5)
+    assert frames[0]["joints"][3] != pytest.approx(frames[-1]["joints"][3], abs=1e-3)  # the arm did move
+
+
+def test_evaluation_episodes_are_recorded_with_their_reward_and_goal(tmp_path):
+    path = tmp_path / "evaluation.rrd"
+    env = gym.make("scrapelab/PandaScrape-v0")
+    recorder = RerunRecorder(path, scene=ScrapeScene.from_spec(env.unwrapped.spec_))
+    feed = EvaluationFeed(recorder.sink, episodes=2)
+    result = evaluate(ScriptedScraper(env.unwrapped.spec_), env, episodes=2, observer=feed)
+    env.close()
+    recorder.close()
+    steps = sum(e["length"] for e in result.per_episode)
+    rows = temporal_rows(path)
+    assert rows[paths.REWARD] == steps and rows[paths.GOAL] == steps and rows[paths.FORCE] == steps
+    assert rows[paths.EVENT_LOG] == 2  # one episode_end each
+    assert rows[paths.REGION_PASS] == steps  # the episode, as the pass
+
+
+KILLED_RUN = textwrap.dedent(
+    """
+    import sys
+    from workflows.scraping.params import ScrapeParams
+    from workflows.scraping.runner import run_scrape
+    from workflows.telemetry import fan_out, recorder_for_scrape
+
+    params = ScrapeParams(policy="scripted", regions=24, passes=5)
+    recorder = recorder_for_scrape(params, sys.argv[1], flush_every_s=0.2, batch_interval_s=0.05)
+
+    def progress(msg):
+        if msg["type"] == "telemetry" and msg["step"] % 50 == 0:
+            print(msg["step"], recorder.frames_written, flush=True)
+
+    run_scrape(params, telemetry=fan_out(recorder.sink, progress))
+    """
+)
+
+
+@pytest.mark.filterwarnings("ignore:RRD file has no footer")  # the footer is what a killed writer leaves out
+def test_the_recording_of_a_killed_run_still_opens(tmp_path):
+    path = tmp_path / "killed.rrd"
+    job = subprocess.Popen([sys.executable, "-c", KILLED_RUN, str(path)], stdout=subprocess.PIPE, text=True)
+    assert job.stdout is not None
+    step = written = 0
+    for line in job.stdout:  # kill it mid-run, once some frames have been written and flushed
+        step, written = map(int, line.split())
+        if written >= 300:
+            break
+    job.send_signal(signal.SIGKILL)
+    job.wait(timeout=30)
+    assert job.returncode == -signal.SIGKILL and written >= 300
+
+    rows = temporal_rows(path)
+    assert 100 <= rows[paths.FORCE] <= step
+    assert rows[f"{paths.JOINTS}/panda_joint1"] >= 100
+    assert f"{paths.ROBOT}/visual_geometries/panda_link1/visual_0" in static_entities(path)
+    printed = subprocess.run(
+        [RERUN_BINARY, "rrd", "print", path], env=rerun_env(tmp_path), capture_output=True, text=True, timeout=120
+    )
+    assert printed.returncode == 0, printed.stderr
+    assert paths.FORCE in printed.stdout
+
+
+@pytest.mark.filterwarnings("ignore:RRD file has no footer")  # `rerun --save` writes a plain stream
+def test_a_run_streams_live_to_a_grpc_server_and_to_its_file_at_once(tmp_path):
+    port = free_port()
+    received = tmp_path / "received.rrd"
+    server = subprocess.Popen(
+        [RERUN_BINARY, "--serve-grpc", "--port", str(port), "--save", received],
+        env=rerun_env(tmp_path),
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        assert server.stderr is not None
+        for line in server.stderr:  # until it listens
+            if "Listening for gRPC connections" in line:
+                break
+        params = tiny_params()
+        recorder = recorder_for_scrape(params, tmp_path / "file.rrd", grpc_url=f"rerun+http://127.0.0.1:{port}/proxy")
+        summary = run_scrape(params, telemetry=recorder.sink)
+        recorder.close()
+    finally:
+        server.send_signal(signal.SIGINT)
+        server.wait(timeout=30)
+    streamed, filed = temporal_rows(received), temporal_rows(tmp_path / "file.rrd")
+    assert streamed[paths.FORCE] == filed[paths.FORCE] == summary["control_steps"]
+    assert streamed[f"{paths.JOINTS}/panda_joint7"] == summary["control_steps"]
+
+
+def test_a_missing_grpc_server_holds_up_neither_the_run_nor_the_file(tmp_path):
+    params = tiny_params()
+    recorder = recorder_for_scrape(
+        params, tmp_path / "file.rrd", grpc_url=f"rerun+http://127.0.0.1:{free_port()}/proxy"
+    )
+    summary = run_scrape(params, telemetry=recorder.sink)
+    assert summary["state"] == "succeeded"
+    recorder.close()
+    assert temporal_rows(tmp_path / "file.rrd")[paths.FORCE] == summary["control_steps"]

@@ -1,0 +1,366 @@
+"""A Rerun recording of a scraping run (or of evaluation episodes), from its protocol messages.
+
+The recording goes to an ``.rrd`` file and, at the same time, optionally to a Rerun gRPC server (the
+service's, e.g. ``rerun+http://127.0.0.1:9876/proxy``). File and stream are two recording streams
+with the same recording id: a missing or slow server never holds up the file.
+
+What it holds (entity paths in :mod:`workflows.telemetry.rerun_layout`): the robot as its URDF with
+a transform per moving joint and control step, the tool centre point with a trail, the force as an
+arrow, the vial with its powder map as vertex colours, the zone the goals are drawn from; ``Fx``,
+``Fy``, ``Fz`` and ``|F|`` with the force limit as a line, the contact flag, the reward (evaluation
+episodes), region and pass, progress and powder recovered; state changes and events as text logs.
+Timelines: ``step`` (control steps) and ``sim_time`` (simulated seconds).
+
+.. warning:: Telemetry frames are written in columns, one batch per wake-up of the worker thread,
+   because the run steps at several hundred control steps per second and a ``log`` call per entity
+   and frame would take a good part of the interpreter from it.
+
+Killed at any moment, the file is readable up to the last flush (every ``flush_every_s``): an
+``.rrd`` is a stream of self-contained messages; only the footer (an index) is missing, which
+``rerun rrd optimize`` can add afterwards.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import uuid
+from collections import deque
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import rerun as rr
+
+from workflows.scraping.params import ScrapeParams
+from workflows.telemetry import rerun_layout as paths
+from workflows.telemetry.consumer import BackgroundConsumer, Message
+from workflows.telemetry.scene import (
+    ARM_JOINT_NAMES,
+    FINGER_JOINT_NAMES,
+    GLASS_RGBA,
+    ROBOT_BASE,
+    ScrapeScene,
+    VialTracker,
+    powder_colours,
+)
+
+logger = logging.getLogger(__name__)
+
+APPLICATION_ID = "scrapelab"
+FORCE_ARROW_M_PER_N = 0.002  # 10 N draws as a 2 cm arrow
+POWDER_LINE = (236, 168, 52)
+TRAIL_EVERY = 5  # control steps between two trail strips
+_WARN_EVENTS = frozenset({"force_limit", "total_force_limit", "stuck", "abort", "fault_injected", "bad_command"})
+_ERROR_EVENTS = frozenset({"vial_toppled"})
+_WARN_STATES = frozenset({"needs_attention", "aborted"})
+
+
+class RerunRecorder(BackgroundConsumer):
+    """Consumes protocol messages (``state``, ``event``, ``progress``, ``telemetry``, ``powder``,
+    ``result``; ``heartbeat`` is ignored) through the non-blocking :meth:`sink`; writes them to
+    ``path`` and, with ``grpc_url``, streams them to a Rerun gRPC server.
+
+    Telemetry frames may carry ``reward`` and ``goal`` (evaluation episodes do). Call :meth:`close`
+    at the end: it writes what is queued and finalises the file (with its footer).
+
+    ``batch_interval_s``: frames are written at most this often, so a live viewer lags by about
+    that much (plus Rerun's own 0.2 s batching); larger batches cost the run less (about 30-60 us
+    of the interpreter per frame at 0.5 s, measured on this machine). ``flush_every_s``: how much a
+    killed run can lose at most, besides what was still queued.
+    """
+
+    def __init__(
+        self,
+        path: str | Path | None,
+        *,
+        scene: ScrapeScene | None = None,
+        grpc_url: str | None = None,
+        recording_id: str | None = None,
+        name: str | None = None,
+        trail_length: int = 60,
+        flush_every_s: float = 1.0,
+        batch_interval_s: float = 0.5,
+        max_queue: int = 10_000,
+        start: bool = True,
+    ) -> None:
+        if path is None and grpc_url is None:
+            raise ValueError("RerunRecorder needs a file path, a grpc_url, or both")
+        super().__init__(
+            name="rerun-recorder", max_queue=max_queue, tick_s=flush_every_s, batch_interval_s=batch_interval_s
+        )
+        self.path = Path(path) if path is not None else None
+        self.grpc_url = grpc_url
+        self.scene = scene or ScrapeScene.from_params(ScrapeParams())
+        self.recording_id = recording_id or uuid.uuid4().hex
+        self.frames_written = 0
+        self._name = name
+        self._trail: deque[np.ndarray] = deque(maxlen=trail_length)
+        self._trail_length = trail_length
+        self._fingers: list[Any] = []
+        self._vial = VialTracker()
+        self._step = 0
+        self._control_period = 0.04  # s per step until frames tell (sim_time / step)
+        self._streams: list[rr.RecordingStream] = []
+        self._file_stream: rr.RecordingStream | None = None
+        self._joints: list[Any] = []
+        self._fingers_logged = False
+        self._open_streams()
+        if start:
+            self.start()
+
+    # -- set-up -----------------------------------------------------------------------------------
+    def _open_streams(self) -> None:
+        blueprint = paths.default_blueprint()
+        if self.path is not None:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            self._file_stream = self._new_stream()
+            self._file_stream.set_sinks(rr.FileSink(self.path), default_blueprint=blueprint)
+        if self.grpc_url is not None:
+            # Connecting waits up to 5 s for an absent server: on a thread of its own, while what is
+            # logged meanwhile waits in the stream's buffer.
+            stream = self._new_stream()
+            sink = rr.GrpcSink(self.grpc_url)
+            threading.Thread(
+                target=stream.set_sinks, args=(sink,), kwargs={"default_blueprint": blueprint}, daemon=True
+            ).start()
+        tree = rr.urdf.UrdfTree.from_file_path(self.scene.urdf, entity_path_prefix="world")
+        by_name = {joint.name: joint for joint in tree.joints()}
+        self._joints = [by_name[name] for name in ARM_JOINT_NAMES]
+        self._fingers = [by_name[name] for name in FINGER_JOINT_NAMES if name in by_name]
+        for stream in self._streams:
+            tree.log_urdf_to_recording(stream)
+        self._log_static()
+
+    def _new_stream(self) -> rr.RecordingStream:
+        stream = rr.RecordingStream(APPLICATION_ID, recording_id=self.recording_id)
+        if self._name:
+            stream.send_recording_name(self._name)
+        self._streams.append(stream)
+        return stream
+
+    def _log_static(self) -> None:
+        scene = self.scene
+        self._log(paths.WORLD, rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
+        self._log(
+            paths.ROBOT_BASE,
+            rr.Transform3D(translation=ROBOT_BASE, parent_frame=f"tf#{paths.WORLD}", child_frame="panda_link0"),
+            static=True,
+        )
+        vertices, faces = scene.glass_mesh()
+        self._log(
+            paths.GLASS,
+            rr.Mesh3D(vertex_positions=vertices, triangle_indices=faces, albedo_factor=GLASS_RGBA),
+            static=True,
+        )
+        vertices, faces = scene.powder_mesh()
+        self._log(paths.POWDER, rr.Mesh3D(vertex_positions=vertices, triangle_indices=faces), static=True)
+        centre, half = scene.goal_zone()
+        self._log(
+            paths.GOAL_ZONE,
+            rr.Boxes3D(centers=[centre], half_sizes=[half], colors=[(60, 200, 90, 120)], labels=["goal zone"]),
+            static=True,
+        )
+        self._log(paths.TCP, rr.TransformAxes3D(0.015), static=True)
+        self._log(
+            paths.FORCE,
+            rr.SeriesLines(
+                names=[*paths.FORCE_SERIES, f"|Fz| limit ({scene.force_limit_n:.0f} N)"],
+                colors=[(230, 80, 80), (80, 180, 80), (70, 120, 230), (40, 40, 40), (200, 0, 0)],
+                widths=[1.0, 1.0, 1.0, 1.5, 2.0],
+            ),
+            static=True,
+        )
+        self._log(paths.CONTACT, rr.SeriesLines(names="contact", colors=(150, 90, 200)), static=True)
+        self._log(paths.REWARD, rr.SeriesLines(names="reward", colors=(20, 140, 140)), static=True)
+        self._log(paths.PROGRESS, rr.SeriesLines(names="progress", colors=(90, 90, 90)), static=True)
+        self._log(paths.POWDER_RECOVERED, rr.SeriesLines(names="powder recovered", colors=POWDER_LINE), static=True)
+        self._log(paths.REGION_PASS, rr.SeriesLines(names=["region (from 0)", "pass (from 0)"]), static=True)
+        # The vial and its powder at the start, before any message.
+        self._set_time(0, 0.0)
+        self._log_vial()
+        self._log(paths.POWDER, rr.Mesh3D.from_fields(vertex_colors=_vertex_colours(scene.initial_powder())))
+
+    # -- writing ----------------------------------------------------------------------------------
+    def _log(self, entity: str, *archetypes: Any, static: bool = False) -> None:
+        for stream in self._streams:
+            stream.log(entity, *archetypes, static=static)
+
+    def _send(self, entity: str, indexes: list[rr.TimeColumn], columns: Any) -> None:
+        for stream in self._streams:
+            stream.send_columns(entity, indexes=indexes, columns=columns)
+
+    def _set_time(self, step: int, sim_time: float) -> None:
+        for stream in self._streams:
+            stream.set_time(paths.STEP, sequence=step)
+            stream.set_time(paths.SIM_TIME, duration=sim_time)
+
+    def _log_vial(self) -> None:
+        self._log(
+            paths.VIAL,
+            rr.Transform3D(
+                translation=self.scene.vial_origin,
+                quaternion=rr.Quaternion(xyzw=self.scene.vial_quaternion_xyzw(self._vial.rotation)),
+            ),
+        )
+
+    def handle(self, batch: list[Message]) -> None:
+        # All frames of the batch in one set of columns; the other messages after them, each at the
+        # step it came at (the last frame before it): the timelines order them, not the calls.
+        frames: list[Message] = []
+        others: list[tuple[int, Message]] = []
+        step = self._step
+        for msg in batch:
+            if msg.get("type") == "telemetry":
+                frames.append(msg)
+                step = int(msg["step"])
+            else:
+                others.append((step, msg))
+        if frames:
+            self._write_frames(frames)
+        for at, msg in others:
+            self._write_message(msg, at)
+
+    def _write_frames(self, frames: list[Message]) -> None:
+        steps = np.array([int(f["step"]) for f in frames], dtype=np.int64)
+        sim_time = np.array([float(f["sim_time"]) for f in frames])
+        indexes = [rr.TimeColumn(paths.STEP, sequence=steps), rr.TimeColumn(paths.SIM_TIME, duration=sim_time)]
+        joints = np.array([f["joints"] for f in frames], dtype=np.float64)
+        tcp = np.array([f["tcp"] for f in frames], dtype=np.float64)
+        quaternion = np.array([f["tcp_orientation"] for f in frames], dtype=np.float64)
+        force = np.array([f["force"] for f in frames], dtype=np.float64)
+        if not self._fingers_logged:
+            # The fingers stay closed on the handle: set once, at the first frame.
+            self._set_time(int(steps[0]), float(sim_time[0]))
+            for finger in self._fingers:
+                self._log(f"{paths.JOINTS}/{finger.name}", finger.compute_transform(self.scene.finger_opening))
+            self._fingers_logged = True
+        for i, joint in enumerate(self._joints):
+            columns = joint.compute_transform_columns(joints[:, i], clamp=False)
+            self._send(f"{paths.JOINTS}/{joint.name}", indexes, columns)
+        self._send(paths.TCP, indexes, rr.Transform3D.columns(translation=tcp, quaternion=quaternion))
+        self._write_trail(steps, sim_time, tcp)
+        self._send(
+            paths.FORCE_ARROW,
+            indexes,
+            rr.Arrows3D.columns(origins=tcp, vectors=force * FORCE_ARROW_M_PER_N),
+        )
+        limit = np.full((len(frames), 1), self.scene.force_limit_n)
+        series = np.hstack([force, np.linalg.norm(force, axis=1, keepdims=True), limit])
+        self._send(paths.FORCE, indexes, rr.Scalars.columns(scalars=series))
+        contact = np.array([float(bool(f.get("contact"))) for f in frames])
+        self._send(paths.CONTACT, indexes, rr.Scalars.columns(scalars=contact))
+        position = np.array([(f.get("region", 0), f.get("pass", 0)) for f in frames], dtype=np.float64)
+        self._send(paths.REGION_PASS, indexes, rr.Scalars.columns(scalars=position))
+        self._write_optional(frames, steps, sim_time)
+        rotated = [f for f in frames if self._vial.update(f)]
+        if rotated:
+            self._set_time(int(rotated[-1]["step"]), float(rotated[-1]["sim_time"]))
+            self._log_vial()
+        self._step = int(steps[-1])
+        if steps[-1] > 0:
+            self._control_period = float(sim_time[-1]) / int(steps[-1])
+        self.frames_written += len(frames)
+
+    def _write_optional(self, frames: list[Message], steps: np.ndarray, sim_time: np.ndarray) -> None:
+        """Fields only some frames carry: the reward and goal of evaluation episodes."""
+        for key in ("reward", "goal"):
+            rows = np.array([key in f for f in frames])
+            if not rows.any():
+                continue
+            indexes = [
+                rr.TimeColumn(paths.STEP, sequence=steps[rows]),
+                rr.TimeColumn(paths.SIM_TIME, duration=sim_time[rows]),
+            ]
+            values = [f[key] for f in frames if key in f]
+            if key == "reward":
+                self._send(paths.REWARD, indexes, rr.Scalars.columns(scalars=np.asarray(values, dtype=np.float64)))
+            else:
+                self._send(paths.GOAL, indexes, rr.Points3D.columns(positions=np.asarray(values, dtype=np.float64)))
+
+    def _write_trail(self, steps: np.ndarray, sim_time: np.ndarray, tcp: np.ndarray) -> None:
+        """Every ``TRAIL_EVERY`` steps, the TCP's last ``trail_length`` positions up to that step (a
+        strip per row is the costliest column to build; a fifth of a second simulated is smooth)."""
+        history = np.array(self._trail).reshape(-1, 3)
+        points = np.vstack([history, tcp])
+        offset = len(history)
+        rows = np.nonzero(steps % TRAIL_EVERY == 0)[0]
+        self._trail.extend(tcp)
+        if rows.size == 0:
+            return
+        strips = [points[max(0, offset + i + 1 - self._trail_length) : offset + i + 1] for i in rows]
+        indexes = [
+            rr.TimeColumn(paths.STEP, sequence=steps[rows]),
+            rr.TimeColumn(paths.SIM_TIME, duration=sim_time[rows]),
+        ]
+        self._send(paths.TCP_TRAIL, indexes, rr.LineStrips3D.columns(strips=strips))
+
+    def _write_message(self, msg: Message, step: int) -> None:
+        kind = msg.get("type")
+        sim_time = float(msg.get("sim_time", step * self._control_period))
+        self._set_time(step, sim_time)
+        if kind == "state":
+            state = str(msg.get("state"))
+            reason = msg.get("reason") or ""
+            level = rr.TextLogLevel.WARN if state in _WARN_STATES else rr.TextLogLevel.INFO
+            if state == "failed":
+                level = rr.TextLogLevel.ERROR
+            self._log(paths.STATE_LOG, rr.TextLog(f"{state}: {reason}" if reason else state, level=level))
+        elif kind == "event":
+            event = str(msg.get("kind"))
+            level = rr.TextLogLevel.INFO
+            if event in _WARN_EVENTS:
+                level = rr.TextLogLevel.WARN
+            elif event in _ERROR_EVENTS:
+                level = rr.TextLogLevel.ERROR
+            self._log(paths.EVENT_LOG, rr.TextLog(f"{event}: {msg.get('message', '')}", level=level))
+            if self._vial.update(msg):
+                self._log_vial()
+        elif kind == "progress":
+            regions, passes = int(msg.get("regions") or 1), int(msg.get("passes") or 1)
+            done = (int(msg.get("region", 0)) * passes + int(msg.get("pass", 0))) / max(regions * passes, 1)
+            self._log(paths.PROGRESS, rr.Scalars(done))
+            if "powder_recovered" in msg:
+                self._log(paths.POWDER_RECOVERED, rr.Scalars(float(msg["powder_recovered"])))
+        elif kind == "powder":
+            self._log(paths.POWDER, rr.Mesh3D.from_fields(vertex_colors=_vertex_colours(msg["cells"])))
+        elif kind == "result":
+            summary = msg.get("summary") or {}
+            text = (
+                f"result: {summary.get('state')}, powder recovered {summary.get('powder_recovered')}, "
+                f"passes {summary.get('passes_reached_goal')}/{summary.get('passes_done')} reached the goal"
+            )
+            self._log(paths.STATE_LOG, rr.TextLog(text, level=rr.TextLogLevel.INFO))
+
+    # -- flushing ---------------------------------------------------------------------------------
+    def tick(self) -> None:
+        if self._file_stream is not None:
+            self._file_stream.flush(timeout_sec=5.0)
+
+    def _finish(self) -> None:
+        # The file first, complete with its footer; a gRPC stream then finishes on its own thread: a
+        # server that went away costs its 5 s connection wait there, not the caller of close().
+        for stream in self._streams:
+            if stream is self._file_stream:
+                stream.flush(timeout_sec=5.0)
+                stream.disconnect()
+            else:
+                threading.Thread(target=stream.disconnect, name="rerun-grpc-close", daemon=True).start()
+        logger.info("rerun recording %s: %d frames, %d dropped", self.path, self.frames_written, self.dropped_total)
+
+
+def _vertex_colours(cells: Any) -> np.ndarray:
+    """Each cell's colour on its quad's four vertices."""
+    return np.repeat(powder_colours(cells), 4, axis=0)
+
+
+def recorder_for_scrape(
+    params: ScrapeParams,
+    path: str | Path | None,
+    *,
+    grpc_url: str | None = None,
+    name: str | None = None,
+    **options: Any,
+) -> RerunRecorder:
+    """A recorder for a scraping run with these parameters (its scraper's URDF, vial, powder, force limit)."""
+    return RerunRecorder(path, scene=ScrapeScene.from_params(params), grpc_url=grpc_url, name=name, **options)
