@@ -9,6 +9,7 @@ from typing import Any
 
 from fastapi import FastAPI, Request, status
 from fastapi.responses import JSONResponse
+from fastapi.staticfiles import StaticFiles
 
 from server import __version__
 from server.api.cache import ResponseCache
@@ -60,6 +61,8 @@ def create_app(settings: Settings | None = None, executor: Executor | None = Non
     )
     app.state.settings = settings
     app.include_router(api_router)
+    if (settings.web_dir / "index.html").is_file():  # the dashboard, after the API so it shadows none of it
+        app.mount("/", StaticFiles(directory=settings.web_dir, html=True), name="dashboard")
 
     @app.exception_handler(IllegalTransition)
     async def _conflict(_request: Request, exc: IllegalTransition) -> JSONResponse:

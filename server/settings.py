@@ -42,6 +42,9 @@ class Settings(BaseSettings):
     kill_grace_s: Annotated[float, Field(gt=0, le=600)] = 5.0
     heartbeat_timeout_s: Annotated[float, Field(gt=0, le=3600)] = 60.0
     poll_interval_s: Annotated[float, Field(gt=0, le=5)] = 0.1
+    web_dir: Path = Field(
+        default=Path(__file__).resolve().parents[1] / "web", description="The dashboard's files, served at /."
+    )
     worker_nice: Annotated[int, Field(ge=0, le=19, description="Workers' niceness: requests before jobs.")] = 10
 
     @model_validator(mode="after")
