@@ -22,12 +22,9 @@ from server.jobs.supervisor import JobNotFound, Supervisor
 from server.models import Job
 from server.schemas import JobPublic
 from server.settings import Settings
+from server.telemetry import LiveViewers
 
 logger = logging.getLogger("scrapelab.server")
-
-
-def _snapshot(job: Job) -> dict[str, Any]:
-    return JobPublic.of(job).model_dump(mode="json")
 
 
 def create_app(settings: Settings | None = None, executor: Executor | None = None) -> FastAPI:
@@ -43,14 +40,21 @@ def create_app(settings: Settings | None = None, executor: Executor | None = Non
         app.state.response_cache = ResponseCache()
         app.state.response_cache.watch(app.state.sessions)
         app.state.broadcaster = Broadcaster()
+        viewers = app.state.viewers = LiveViewers(settings)
+        viewers.start()
+
+        def snapshot(job: Job) -> dict[str, Any]:
+            return JobPublic.of(job, viewers).model_dump(mode="json")
+
         app.state.supervisor = Supervisor(
-            settings, app.state.sessions, executor or LocalProcessExecutor(), app.state.broadcaster, _snapshot
+            settings, app.state.sessions, executor or LocalProcessExecutor(), app.state.broadcaster, snapshot, viewers
         )
         app.state.supervisor.start()
         try:
             yield
         finally:
             app.state.supervisor.stop()
+            viewers.stop()
             engine.dispose()
 
     app = FastAPI(

@@ -57,6 +57,7 @@ class Job(Base):
     abort_requested_by: Mapped[str | None] = mapped_column(String(128), nullable=True)
     abort_stage: Mapped[int] = mapped_column(Integer, default=0)  # 0 none, 1 asked, 2 SIGTERM, 3 SIGKILL
     messages_offset: Mapped[int] = mapped_column(Integer, default=0)
+    viser_port: Mapped[int | None] = mapped_column(Integer, nullable=True)  # the live 3D view, while it runs
     updated_at: Mapped[float] = mapped_column(Float, default=0.0)
 
 

@@ -9,6 +9,7 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from server.jobs.params import TrainParams
 from server.models import Job, JobEvent
+from server.telemetry import LiveViewers
 from workflows.scraping.params import ScrapeParams
 from workflows.training.assessment import EvaluateParams
 
@@ -43,6 +44,12 @@ class JobLinks(BaseModel):
     stream: str
 
 
+class JobViewers(BaseModel):
+    recording: str | None = Field(description="The Rerun recording (.rrd), once the job has written one.")
+    rerun: str | None = Field(description="The Rerun web viewer on this job: live while it runs, then its recording.")
+    viser: str | None = Field(description="The 3D view of a scraping run: live while it runs, then a replay.")
+
+
 class JobPublic(BaseModel):
     id: str
     kind: str
@@ -60,9 +67,10 @@ class JobPublic(BaseModel):
     abort_requested_by: str | None
     heartbeat_at: datetime | None
     links: JobLinks
+    viewers: JobViewers
 
     @classmethod
-    def of(cls, job: Job) -> JobPublic:
+    def of(cls, job: Job, viewers: LiveViewers | None = None) -> JobPublic:
         duration = None
         if job.started_at is not None:
             end = job.finished_at or datetime.now(job.started_at.tzinfo)
@@ -84,6 +92,9 @@ class JobPublic(BaseModel):
             result=job.result,
             abort_requested_by=job.abort_requested_by,
             heartbeat_at=job.heartbeat_at,
+            viewers=JobViewers.model_validate(
+                viewers.links(job) if viewers is not None else {"recording": None, "rerun": None, "viser": None}
+            ),
             links=JobLinks(
                 self=base,
                 events=f"{base}/events",

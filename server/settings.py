@@ -45,6 +45,12 @@ class Settings(BaseSettings):
     web_dir: Path = Field(
         default=Path(__file__).resolve().parents[1] / "web", description="The dashboard's files, served at /."
     )
+    rerun_viewer: bool = Field(default=True, description="Run the Rerun gRPC proxy and web viewer for live runs.")
+    rerun_grpc_port: Annotated[int, Field(ge=1, le=65_535)] = 9876
+    rerun_web_port: Annotated[int, Field(ge=1, le=65_535)] = 9090
+    rerun_memory_limit: str = "1GiB"
+    viser_view: bool = Field(default=True, description="Give each scraping run a live viser 3D view.")
+    public_host: str | None = Field(default=None, description="The host name in viewer links (default: host).")
     worker_nice: Annotated[int, Field(ge=0, le=19, description="Workers' niceness: requests before jobs.")] = 10
 
     @model_validator(mode="after")

@@ -35,6 +35,7 @@ class Stopped(Exception):
 def run_scrape_job(run_dir: Path, params: dict[str, Any], sink: Sink) -> dict[str, Any]:
     from workflows.scraping.params import ScrapeParams
     from workflows.scraping.runner import run_scrape
+    from workflows.telemetry.job import run_telemetry
 
     commands = CommandQueue()
     channel.CommandFileReader(run_dir, commands).start()
@@ -50,7 +51,9 @@ def run_scrape_job(run_dir: Path, params: dict[str, Any], sink: Sink) -> dict[st
         if msg["type"] == "progress":  # after each pass: the run's metrics over time
             sink(message("metrics", record={k: v for k, v in msg.items() if k not in ("v", "type")}))
 
-    summary = run_scrape(ScrapeParams.model_validate(params), out_dir=run_dir, sink=recording_sink, commands=commands)
+    scrape = ScrapeParams.model_validate(params)
+    with run_telemetry(scrape, run_dir, name=f"scrape {run_dir.name}", recording_id=run_dir.name) as telemetry:
+        summary = run_scrape(scrape, out_dir=run_dir, sink=recording_sink, commands=commands, telemetry=telemetry)
     compact = {k: v for k, v in summary.items() if k not in ("per_pass", "events", "params")}
     return {"state": summary["state"], "reason": summary["reason"], "result": compact}
 

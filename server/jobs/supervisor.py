@@ -28,6 +28,7 @@ from server.jobs.states import ACTIVE, TERMINAL, IllegalTransition, JobState
 from server.jobs.store import add_event, transition
 from server.models import Job, utcnow
 from server.settings import Settings
+from server.telemetry import LiveViewers
 
 logger = logging.getLogger("scrapelab.supervisor")
 
@@ -49,7 +50,9 @@ class Supervisor:
         executor: Executor,
         broadcaster: Broadcaster,
         snapshot: Callable[[Job], dict[str, Any]],
+        viewers: LiveViewers | None = None,
     ) -> None:
+        self.viewers = viewers
         self.settings = settings
         self.sessions = sessions
         self.executor = executor
@@ -204,8 +207,9 @@ class Supervisor:
         }
         launched = list(session.scalars(query).all())
         for job in launched:
+            job_env = {**env, **(self.viewers.worker_env(job) if self.viewers else {})}
             try:
-                handle = self.executor.launch(job.id, Path(job.run_dir), env)
+                handle = self.executor.launch(job.id, Path(job.run_dir), job_env)
             except OSError as err:
                 transition(session, job, JobState.failed, f"the worker could not be started: {err}")
                 continue

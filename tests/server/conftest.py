@@ -50,6 +50,9 @@ def make_settings(data_dir: Path, **overrides: Any) -> Settings:
         "poll_interval_s": 0.05,
         "abort_grace_s": 3.0,
         "kill_grace_s": 3.0,
+        # The live viewers have tests of their own (test_telemetry.py); recordings are always written.
+        "rerun_viewer": False,
+        "viser_view": False,
         **overrides,
     }
     return Settings(**values)

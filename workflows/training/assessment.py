@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
 from pathlib import Path
 from typing import Annotated, Any
@@ -56,10 +57,17 @@ def run_evaluation(params: EvaluateParams, out_dir: Path | None = None) -> dict[
     env_kwargs = {**(policy.manifest.get("env_kwargs") or {}), **params.env_kwargs}
     env_id = params.env_id or policy.manifest["env_id"]
     env = make_env(env_id, env_kwargs).env  # the policy scales observations itself
-    try:
-        result = evaluate(policy.for_env(env), env, params.episodes, seed=params.seed)
-    finally:
-        env.close()
+    with contextlib.ExitStack() as stack:
+        stack.callback(env.close)
+        observer = None
+        if out_dir is not None:  # every evaluation job leaves its recording.rrd
+            from workflows.telemetry.evaluation_feed import EvaluationFeed
+            from workflows.telemetry.job import run_telemetry, scene_params
+
+            name = f"evaluate {Path(out_dir).name}"
+            sink = stack.enter_context(run_telemetry(scene_params(env_kwargs), Path(out_dir), name=name))
+            observer = EvaluationFeed(sink, params.episodes)
+        result = evaluate(policy.for_env(env), env, params.episodes, seed=params.seed, observer=observer)
     record = {"policy": params.policy, "env_id": env_id, "env_kwargs": env_kwargs, **result.as_dict(True)}
     if out_dir is not None:
         Path(out_dir).mkdir(parents=True, exist_ok=True)

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import logging
+import os
 import time
 from pathlib import Path
 from typing import Any
@@ -20,6 +21,10 @@ from stable_baselines3 import SAC, HerReplayBuffer
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.callbacks import BaseCallback
 
+from workflows.telemetry.evaluation_feed import EvaluationFeed
+from workflows.telemetry.job import scene_params
+from workflows.telemetry.rerun_recording import RerunRecorder
+from workflows.telemetry.scene import ScrapeScene
 from workflows.training.artifacts import append_jsonl, atomic_write_text, save_model_atomically
 from workflows.training.config import Algo, CurriculumStage, TrainConfig
 from workflows.training.envs import GoalScaling, make_env
@@ -113,6 +118,7 @@ class TrainingRun:
         self.stage_index = 0
         self.best_success = -1.0
         self.metrics_path = self.run_dir / "metrics.jsonl"
+        self.eval_feed: EvaluationFeed | None = None
         self._started = time.monotonic()
 
     @property
@@ -120,7 +126,7 @@ class TrainingRun:
         return self.stages[self.stage_index]
 
     def evaluate_now(self, model: BaseAlgorithm) -> dict[str, Any]:
-        result = evaluate(model, self.eval_env, self.config.eval.episodes)
+        result = evaluate(model, self.eval_env, self.config.eval.episodes, observer=self.eval_feed)
         record = {
             "type": "eval",
             "steps": int(model.num_timesteps),
@@ -142,6 +148,21 @@ class TrainingRun:
         env = make_env(config.env_id, config.env_kwargs, first, for_training=True)
         self.eval_env = make_env(config.env_id, config.env_kwargs, first)
         model = build_model(config, env, self.run_dir / "tb")
+        # The evaluation episodes, step by step, in a Rerun recording (and the live viewer, if any).
+        recorder = RerunRecorder(
+            self.run_dir / "recording.rrd",
+            scene=ScrapeScene.from_params(scene_params(config.env_kwargs)),
+            grpc_url=os.environ.get("SCRAPELAB_RERUN_GRPC") or None,
+            name=f"training {self.run_dir.name} evaluations",
+        )
+        self.eval_feed = EvaluationFeed(recorder.sink, config.eval.episodes)
+        try:
+            return self._learn(model, env)
+        finally:
+            recorder.close()
+
+    def _learn(self, model: BaseAlgorithm, env: GoalScaling) -> dict[str, Any]:
+        config = self.config
         supervision = SupervisionCallback(
             self.run_dir,
             self.stop,

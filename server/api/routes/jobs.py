@@ -9,7 +9,7 @@ from typing import Annotated, Any
 
 from fastapi import APIRouter, Depends, HTTPException, Query, Request, status
 from fastapi.exceptions import RequestValidationError
-from fastapi.responses import FileResponse, Response
+from fastapi.responses import FileResponse, RedirectResponse, Response
 from fastapi.sse import EventSourceResponse, ServerSentEvent
 
 from server.api.deps import OperatorDep, SessionDep, SettingsDep, SupervisorDep, ViewerDep
@@ -18,10 +18,11 @@ from server.jobs import channel
 from server.jobs.broadcast import ALL_JOBS
 from server.jobs.metrics import job_metrics
 from server.jobs.params import JobKind, PolicyRefError, validate_params
-from server.jobs.states import TERMINAL, JobState
+from server.jobs.states import ACTIVE, TERMINAL, IllegalTransition, JobState
 from server.jobs.store import create_job, list_events, list_jobs
 from server.models import Job
 from server.schemas import JobCreate, JobEventPublic, JobFile, JobPublic, JobsPublic
+from server.telemetry import RECORDING
 
 router = APIRouter(prefix="/jobs", tags=["jobs"], responses=AUTH)
 
@@ -35,7 +36,12 @@ def get_job(session: SessionDep, job_id: str) -> Job:
 
 @router.post("", status_code=status.HTTP_201_CREATED)
 def submit_job(
-    body: JobCreate, session: SessionDep, settings: SettingsDep, supervisor: SupervisorDep, who: OperatorDep
+    request: Request,
+    body: JobCreate,
+    session: SessionDep,
+    settings: SettingsDep,
+    supervisor: SupervisorDep,
+    who: OperatorDep,
 ) -> JobPublic:
     """Submit a training, scraping or evaluation job; it is queued and starts when a slot is free."""
 
@@ -61,7 +67,7 @@ def submit_job(
     channel.write_job_file(Path(job.run_dir), job.id, job.kind, worker)
     session.commit()
     supervisor.wake()
-    return JobPublic.of(job)
+    return JobPublic.of(job, request.app.state.viewers)
 
 
 @router.get("", response_model=JobsPublic)
@@ -80,7 +86,11 @@ async def read_jobs(
         jobs, count = list_jobs(
             session, kind.value if kind else None, state.value if state else None, limit=limit, offset=offset
         )
-        return JobsPublic(items=[JobPublic.of(job) for job in jobs], count=count).model_dump_json().encode()
+        return (
+            JobsPublic(items=[JobPublic.of(job, request.app.state.viewers) for job in jobs], count=count)
+            .model_dump_json()
+            .encode()
+        )
 
     body = request.app.state.response_cache.get_or_render(("jobs", kind, state, limit, offset), render)
     return Response(body, media_type="application/json")
@@ -91,24 +101,28 @@ async def read_job(request: Request, session: SessionDep, _: ViewerDep, job_id: 
     """One job."""
 
     def render() -> bytes:
-        return JobPublic.of(get_job(session, job_id)).model_dump_json().encode()
+        return JobPublic.of(get_job(session, job_id), request.app.state.viewers).model_dump_json().encode()
 
     body = request.app.state.response_cache.get_or_render(("job", job_id), render)
     return Response(body, media_type="application/json")
 
 
 @router.post("/{job_id}/abort", responses={**NOT_FOUND, **CONFLICT})
-def abort_job(session: SessionDep, supervisor: SupervisorDep, who: OperatorDep, job_id: str) -> JobPublic:
+def abort_job(
+    request: Request, session: SessionDep, supervisor: SupervisorDep, who: OperatorDep, job_id: str
+) -> JobPublic:
     """Abort: stop cooperatively, then SIGTERM, then SIGKILL the worker's processes."""
     get_job(session, job_id)
-    return JobPublic.of(supervisor.abort(job_id, who.who))
+    return JobPublic.of(supervisor.abort(job_id, who.who), request.app.state.viewers)
 
 
 @router.post("/{job_id}/reset", responses={**NOT_FOUND, **CONFLICT})
-def reset_job(session: SessionDep, supervisor: SupervisorDep, who: OperatorDep, job_id: str) -> JobPublic:
+def reset_job(
+    request: Request, session: SessionDep, supervisor: SupervisorDep, who: OperatorDep, job_id: str
+) -> JobPublic:
     """The operator freed the stuck scraper: re-home and resume the interrupted pass."""
     get_job(session, job_id)
-    return JobPublic.of(supervisor.reset(job_id, who.who))
+    return JobPublic.of(supervisor.reset(job_id, who.who), request.app.state.viewers)
 
 
 @router.get("/{job_id}/events", responses=NOT_FOUND)
@@ -173,6 +187,46 @@ def download_file(session: SessionDep, _: ViewerDep, job_id: str, file_path: str
     return FileResponse(target, filename=target.name)
 
 
+@router.get(
+    "/{job_id}/recording.rrd",
+    response_class=FileResponse,
+    responses={**NOT_FOUND, 200: {"content": {"application/octet-stream": {}}, "description": "The recording."}},
+)
+def download_recording(session: SessionDep, _: ViewerDep, job_id: str) -> FileResponse:
+    """The job's Rerun recording (open it with `rerun`, or in the viewer); readable while it grows."""
+    job = get_job(session, job_id)
+    path = Path(job.run_dir) / RECORDING
+    if not path.is_file():
+        raise HTTPException(status.HTTP_404_NOT_FOUND, f"job {job_id} has no recording yet")
+    # The Rerun web viewer, on its own port, fetches it: another origin.
+    headers = {"Access-Control-Allow-Origin": "*", "Cache-Control": "no-store"}
+    return FileResponse(path, filename=f"{job_id}.rrd", media_type="application/octet-stream", headers=headers)
+
+
+@router.get(
+    "/{job_id}/viser",
+    status_code=status.HTTP_307_TEMPORARY_REDIRECT,
+    response_class=RedirectResponse,
+    responses={**NOT_FOUND, **CONFLICT},
+)
+def open_viser(request: Request, session: SessionDep, _: ViewerDep, job_id: str) -> RedirectResponse:
+    """To the 3D view of a scraping run: live while it runs, a replay (started now) once it has ended."""
+    job = get_job(session, job_id)
+    viewers = request.app.state.viewers
+    host = viewers.public_host
+    if job.kind != "scrape":
+        raise IllegalTransition(f"job {job_id} is a {job.kind} job: the 3D view is for scraping runs")
+    if JobState(job.state) in ACTIVE and job.viser_port:
+        return RedirectResponse(f"http://{host}:{job.viser_port}/", status_code=status.HTTP_307_TEMPORARY_REDIRECT)
+    if JobState(job.state) not in TERMINAL or not (Path(job.run_dir) / channel.MESSAGES).exists():
+        raise IllegalTransition(f"job {job_id} is {job.state}: nothing to show yet")
+    try:
+        port = viewers.replay(job)
+    except RuntimeError as err:
+        raise HTTPException(status.HTTP_503_SERVICE_UNAVAILABLE, str(err)) from err
+    return RedirectResponse(f"http://{host}:{port}/", status_code=status.HTTP_307_TEMPORARY_REDIRECT)
+
+
 async def _stream(
     request: Request, topic: str, first: list[dict[str, Any]], until_ended: bool
 ) -> AsyncIterator[ServerSentEvent]:
@@ -199,7 +253,7 @@ async def _stream(
 def job_snapshot(request: Request, job_id: str) -> dict[str, Any]:
     """The job's record, read before a stream starts (a 404 cannot come once it has)."""
     with request.app.state.sessions() as session:  # not held open for the stream's life
-        return json.loads(JobPublic.of(get_job(session, job_id)).model_dump_json())  # type: ignore[no-any-return]
+        return json.loads(JobPublic.of(get_job(session, job_id), request.app.state.viewers).model_dump_json())  # type: ignore[no-any-return]
 
 
 @router.get("/{job_id}/stream", response_class=EventSourceResponse, responses=NOT_FOUND)

@@ -1,0 +1,56 @@
+"""The telemetry of one run as the service starts it: a Rerun recording (file, and the service's
+live viewer when there is one) and a viser view, each hosted in a child process so the run's own
+interpreter only queues messages.
+
+Configured by the environment the service gives the worker: ``SCRAPELAB_RERUN_GRPC`` (the live
+viewer's gRPC proxy URL), ``SCRAPELAB_VISER_HOST`` and ``SCRAPELAB_VISER_PORT`` (where the 3D view
+listens). Without them a run still writes its recording.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+import os
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+from workflows.scraping.params import ScrapeParams
+from workflows.scraping.protocol import Sink
+from workflows.telemetry.consumer import BackgroundConsumer, fan_out
+from workflows.telemetry.rerun_recording import recorder_for_scrape
+from workflows.telemetry.subprocess_host import SubprocessConsumer
+from workflows.telemetry.viser_view import view_for_scrape
+
+logger = logging.getLogger(__name__)
+
+RECORDING = "recording.rrd"
+
+
+@contextlib.contextmanager
+def run_telemetry(params: ScrapeParams, run_dir: Path, name: str, recording_id: str | None = None) -> Iterator[Sink]:
+    """A sink for the run's messages: recording (always) and live views (where configured)."""
+    consumers: list[BackgroundConsumer] = []
+    grpc_url = os.environ.get("SCRAPELAB_RERUN_GRPC") or None
+    options: dict[str, Any] = {"grpc_url": grpc_url, "name": name}
+    if recording_id:
+        options["recording_id"] = recording_id
+    consumers.append(SubprocessConsumer(recorder_for_scrape, params, run_dir / RECORDING, **options))
+    port = os.environ.get("SCRAPELAB_VISER_PORT")
+    if port:
+        host = os.environ.get("SCRAPELAB_VISER_HOST", "127.0.0.1")
+        try:
+            consumers.append(SubprocessConsumer(view_for_scrape, params, host=host, port=int(port)))
+        except RuntimeError as err:  # a 3D view is a convenience: the run goes on without it
+            logger.warning("no viser view: %s", err)
+    try:
+        yield fan_out(*(consumer.sink for consumer in consumers))
+    finally:
+        for consumer in consumers:
+            consumer.close()
+
+
+def scene_params(env_kwargs: dict[str, Any]) -> ScrapeParams:
+    """The scene of an evaluation's or a training run's environment, for its recording."""
+    return ScrapeParams.model_validate({k: env_kwargs[k] for k in ("vial", "scraper", "powder") if k in env_kwargs})
