@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import gc
 import logging
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
@@ -50,6 +51,10 @@ def create_app(settings: Settings | None = None, executor: Executor | None = Non
             settings, app.state.sessions, executor or LocalProcessExecutor(), app.state.broadcaster, snapshot, viewers
         )
         app.state.supervisor.start()
+        # What start-up loaded (pydantic models, the workflows' modules) lives as long as the service:
+        # out of the collector's way, its full collections stop costing requests milliseconds.
+        gc.collect()
+        gc.freeze()
         try:
             yield
         finally:

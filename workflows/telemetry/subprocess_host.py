@@ -18,6 +18,7 @@ from __future__ import annotations
 import contextlib
 import logging
 import multiprocessing
+import os
 from collections.abc import Callable
 from multiprocessing.connection import Connection
 from typing import Any
@@ -27,6 +28,7 @@ from workflows.telemetry.consumer import BackgroundConsumer, Message
 logger = logging.getLogger(__name__)
 
 _START_TIMEOUT_S = 60.0
+TELEMETRY_NICENESS = 5
 
 
 def _describe(consumer: BackgroundConsumer) -> dict[str, Any]:
@@ -48,6 +50,9 @@ def _host(
     conn: Connection, factory: Callable[..., BackgroundConsumer], args: tuple[Any, ...], kwargs: dict[str, Any]
 ) -> None:
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    # Below the run it watches: where they compete for a core, the robot's control loop goes first.
+    with contextlib.suppress(OSError):
+        os.nice(TELEMETRY_NICENESS)
     try:
         consumer = factory(*args, **kwargs)
     except Exception as err:
