@@ -146,6 +146,7 @@ class ScrapingRun:
                 tcp_orientation=[round(float(x), 6) for x in fb.tcp_orientation],
                 force=[round(float(f), 3) for f in fb.force],
                 contact=fb.wall_contact,
+                goal=[round(float(x), 6) for x in fb.observation["desired_goal"]],
                 region=self.region,
                 **{"pass": self.pass_index},
             )

@@ -12,7 +12,8 @@ Run -> supervisor (messages, each with ``"v": 1``, ``"type"`` and ``"t"``, wall-
     {"type": "event", "kind": "force_limit", "message": "...", "region": 3, "pass": 1, ...}
     {"type": "progress", "region": 3, "regions": 24, "pass": 1, "passes": 5, "powder_recovered": 0.12}
     {"type": "telemetry", "step": 812, "sim_time": 32.5, "joints": [7 angles, rad], "tcp": [x, y, z],
-     "tcp_orientation": [x, y, z, w], "force": [Fx, Fy, Fz], "contact": true, "region": 3, "pass": 1}
+     "tcp_orientation": [x, y, z, w], "force": [Fx, Fy, Fz], "contact": true, "goal": [x, y, z],
+     "region": 3, "pass": 1}
     {"type": "heartbeat", "state": "needs_attention"}      every second while waiting for an operator
     {"type": "powder", "cells": [[...], ...]}              after every pass
     {"type": "result", "summary": {...}}                   once, at the end
