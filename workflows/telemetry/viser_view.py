@@ -44,7 +44,22 @@ def _stop(server: viser.ViserServer) -> None:
         server.stop()
 
 
-class ViserView(BackgroundConsumer):
+class _Served:
+    """Where browsers connect to a view's viser server."""
+
+    server: viser.ViserServer
+    host: str
+
+    @property
+    def port(self) -> int:
+        return self.server.get_port()
+
+    @property
+    def url(self) -> str:
+        return f"http://{self.host}:{self.port}"
+
+
+class ViserView(BackgroundConsumer, _Served):
     """Live view: ``sink(msg)`` queues protocol messages; browsers at :attr:`url` follow the run."""
 
     def __init__(
@@ -73,14 +88,6 @@ class ViserView(BackgroundConsumer):
         if start:
             self.start()
 
-    @property
-    def port(self) -> int:
-        return self.server.get_port()
-
-    @property
-    def url(self) -> str:
-        return f"http://{self.host}:{self.port}"
-
     def handle(self, batch: list[Message]) -> None:
         for msg in batch:
             self._dirty |= self.state.update(msg)
@@ -104,7 +111,7 @@ class ViserView(BackgroundConsumer):
             _stop(self.server)
 
 
-class ViserReplay:
+class ViserReplay(_Served):
     """Replay of recorded messages: a slider over the telemetry frames and a play button."""
 
     def __init__(
@@ -133,14 +140,6 @@ class ViserReplay:
         self._player = threading.Thread(target=self._play, name="viser-replay", daemon=True)
         self.show(0)
         self._player.start()
-
-    @property
-    def port(self) -> int:
-        return self.server.get_port()
-
-    @property
-    def url(self) -> str:
-        return f"http://{self.host}:{self.port}"
 
     def show(self, index: int) -> None:
         self.drawing.show(self.trajectory.frame(index))
