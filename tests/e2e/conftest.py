@@ -1,0 +1,90 @@
+"""The dashboard in a real headless Chromium against a real service (uvicorn on loopback, real
+worker processes), driven with Playwright. Screenshots of every page go to
+test-artifacts/screenshots/."""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import httpx
+import pytest
+
+from tests.server.conftest import TOKENS, Api, kill_leftover_workers, make_settings
+from tests.server.test_openapi_fuzz import serving
+
+playwright_api = pytest.importorskip("playwright.sync_api")
+
+CHROMIUM = "/usr/bin/chromium"  # Debian's (.ci/run installs it), not a Playwright download
+CHROMIUM_ARGS = [
+    "--headless",
+    "--no-sandbox",
+    "--disable-gpu",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+]
+SCREENSHOTS = Path(__file__).resolve().parents[2] / "test-artifacts" / "screenshots"
+# The training job the learning-curves test looks at, started with the service so that it trains
+# while the other tests run: 2 seeds, a few evaluations, small enough for a CPU in seconds.
+SHORT_EXPERIMENT: dict[str, Any] = {
+    "algo": "sac",
+    "preset": "cpu",
+    "steps": 700,
+    "seeds": [0, 1],
+    "eval": {"every": 250, "episodes": 2},
+}
+
+
+class Service:
+    def __init__(self, url: str, api: Api) -> None:
+        self.url = url
+        self.api = api
+        self.experiment_id = ""
+
+
+@pytest.fixture(scope="session")
+def service(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Service]:
+    settings = make_settings(tmp_path_factory.mktemp("e2e") / "data", max_concurrent_jobs=4)
+    try:
+        with serving(settings) as url, httpx.Client(base_url=url, timeout=30) as client:
+            service = Service(url, Api(client, settings))  # type: ignore[arg-type]  (httpx.Client has the same calls)
+            service.experiment_id = service.api.submit("train", SHORT_EXPERIMENT)["id"]
+            yield service
+    finally:
+        kill_leftover_workers(settings)
+
+
+@pytest.fixture(scope="session")
+def browser() -> Iterator[Any]:
+    if not Path(CHROMIUM).exists():
+        pytest.skip("no chromium: install Debian's chromium (.ci/run does)")
+    with playwright_api.sync_playwright() as playwright:
+        browser = playwright.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
+        yield browser
+        browser.close()
+
+
+@pytest.fixture
+def page(browser: Any, service: Service) -> Iterator[Any]:
+    """A fresh tab (no token: not signed in) on a laptop-sized window; JavaScript errors fail the test."""
+    context = browser.new_context(base_url=service.url, viewport={"width": 1280, "height": 900})
+    context.set_default_timeout(15_000)
+    page = context.new_page()
+    errors: list[str] = []
+    page.on("pageerror", lambda err: errors.append(str(err)))
+    yield page
+    context.close()
+    assert not errors, f"JavaScript errors on the page: {errors}"
+
+
+def sign_in_as(page: Any, role: str) -> None:
+    """Skip the sign-in dialog (tested on its own): the token where the dashboard keeps it."""
+    # Only in the dashboard itself: embedded viewers (iframes) may not touch its storage.
+    page.add_init_script(f"if (window === window.top) sessionStorage.setItem('scrapelab.token', {TOKENS[role]!r})")
+
+
+def screenshot(page: Any, name: str) -> None:
+    SCREENSHOTS.mkdir(parents=True, exist_ok=True)
+    page.screenshot(path=str(SCREENSHOTS / f"{name}.png"), full_page=True)

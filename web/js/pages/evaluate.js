@@ -1,0 +1,66 @@
+// An evaluation: the policy's success rate and each episode (GET /api/jobs/{id}/metrics).
+
+import { get, TERMINAL } from "../api.js";
+import { fill, fmtNumber, fmtPercent, h } from "../dom.js";
+import { freezeLive, Stream, streamBadge } from "../live.js";
+import { eventLog, filesList, jobActions, jobHeader } from "../widgets.js";
+
+export async function evaluatePage(root, job) {
+  let stream = null; // opened once the page is drawn; any handler may end it
+  const status = streamBadge();
+  const header = jobHeader(job, status.el);
+  const errorBox = h("div", { class: "form-error", role: "alert" });
+  const actions = jobActions(job, { onDone: (next) => update(next), onError: (msg) => fill(errorBox, msg) });
+  const resultCard = h("section", { class: "card wide", "aria-labelledby": "eval-result" }, h("h2", { id: "eval-result" }, "Result"), h("p", { class: "note" }, "Evaluating…"));
+  const events = eventLog(job.id);
+  const files = filesList(job.id);
+  fill(root, header.el, h("div", { class: "header-actions" }, actions.el), errorBox, h("div", { class: "cards" }, resultCard, events.el, files.el));
+
+  async function showResult(next) {
+    const metrics = await get(`/api/jobs/${job.id}/metrics`).catch(() => null);
+    const r = next.result || {};
+    fill(
+      resultCard,
+      h("h2", { id: "eval-result" }, "Result"),
+      h(
+        "dl",
+        { class: "stats row" },
+        h("dt", {}, "Policy"), h("dd", {}, next.params.policy),
+        h("dt", {}, "Task"), h("dd", {}, r.env_id || next.params.env_id || "the policy's own"),
+        h("dt", {}, "Success rate"), h("dd", { "data-testid": "success-rate" }, fmtPercent(r.success_rate, 0)),
+        h("dt", {}, "Mean return"), h("dd", {}, fmtNumber(r.mean_return, 1)),
+        h("dt", {}, "Mean length"), h("dd", {}, `${fmtNumber(r.mean_length, 1)} steps`),
+      ),
+      metrics?.episodes?.length
+        ? h(
+            "table",
+            { class: "files episodes" },
+            h("thead", {}, h("tr", {}, ["Seed", "Success", "Return", "Steps", "Powder removed"].map((c, i) => h("th", { scope: "col", class: i > 1 ? "num" : null }, c)))),
+            h("tbody", {}, metrics.episodes.map((e) => h("tr", {}, h("td", {}, e.seed), h("td", {}, e.success ? "yes" : "no"), h("td", { class: "num" }, fmtNumber(e.return, 1)), h("td", { class: "num" }, e.length), h("td", { class: "num" }, fmtPercent(e.powder_removed))))),
+          )
+        : null,
+    );
+  }
+
+  function update(next) {
+    header.update(next);
+    actions.update(next);
+    if (TERMINAL.has(next.state)) {
+      stream?.end();
+      status.update("ended");
+      freezeLive(root);
+      if (next.state === "succeeded") showResult(next);
+      else fill(resultCard, h("h2", { id: "eval-result" }, "Result"), h("p", {}, `Ended ${next.state}: ${next.exit_reason || ""}`));
+      events.refresh();
+      files.refresh();
+    }
+  }
+  if (!TERMINAL.has(job.state)) {
+    stream = new Stream(job.links.stream, { job: (msg) => update(msg.job), event: () => events.refresh(), result: () => {}, progress: () => {} }, { onStatus: status.update, expectTraffic: () => false });
+  }
+  update(job);
+  return () => {
+    stream?.close();
+    actions.dispose();
+  };
+}

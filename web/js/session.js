@@ -1,0 +1,104 @@
+// Who is signed in (GET /api/me), and the sign-in dialog. Pages ask `canWrite()` before
+// enabling any button that changes something; the service checks again on every write.
+
+import { ApiError, get, getToken, request, setToken } from "./api.js";
+import { fill, h } from "./dom.js";
+
+let me = { who: "anonymous", role: "viewer", can_write: false };
+const listeners = new Set();
+
+export const currentUser = () => me;
+export const canWrite = () => Boolean(me.can_write);
+
+/** Call fn now and whenever the signed-in user changes; returns an unsubscribe function. */
+export function onUserChange(fn) {
+  listeners.add(fn);
+  fn(me);
+  return () => listeners.delete(fn);
+}
+
+function changed() {
+  for (const fn of listeners) fn(me);
+}
+
+export async function loadUser() {
+  try {
+    me = await get("/api/me");
+  } catch (err) {
+    if (err instanceof ApiError && err.status === 401) setToken(""); // a stale token from an old session
+    me = await get("/api/me").catch(() => ({ who: "anonymous", role: "viewer", can_write: false }));
+  }
+  changed();
+}
+
+export async function signIn(token) {
+  const who = await request("GET", "/api/me", undefined, token); // throws on a bad token
+  setToken(token);
+  me = who;
+  changed();
+  return who;
+}
+
+export function signOut() {
+  setToken("");
+  me = { who: "anonymous", role: "viewer", can_write: false };
+  changed();
+  loadUser();
+}
+
+/** The header's corner: who you are, and sign in / sign out. */
+export function mountUserBox(box, dialog) {
+  onUserChange((user) => {
+    const signedIn = Boolean(getToken());
+    fill(
+      box,
+      h(
+        "span",
+        { class: "who", "data-testid": "who" },
+        signedIn ? `${user.who} · ${user.role}` : "Not signed in · viewing only",
+      ),
+      signedIn
+        ? h("button", { type: "button", class: "secondary", onclick: signOut }, "Sign out")
+        : h("button", { type: "button", onclick: () => openSignIn(dialog) }, "Sign in"),
+    );
+  });
+}
+
+function openSignIn(dialog) {
+  const input = h("input", {
+    id: "token-input",
+    type: "password",
+    autocomplete: "off",
+    required: true,
+    "aria-describedby": "token-help token-error",
+  });
+  const error = h("p", { id: "token-error", class: "field-error", role: "alert" });
+  const form = h(
+    "form",
+    { method: "dialog" },
+    h("h2", {}, "Sign in"),
+    h("label", { for: "token-input" }, "API token"),
+    input,
+    h("p", { id: "token-help", class: "hint" }, "Paste the token you were given. It is kept only in this browser tab."),
+    error,
+    h(
+      "div",
+      { class: "actions" },
+      h("button", { type: "button", class: "secondary", onclick: () => dialog.close() }, "Cancel"),
+      h("button", { type: "submit" }, "Sign in"),
+    ),
+  );
+  form.addEventListener("submit", async (event) => {
+    event.preventDefault();
+    try {
+      await signIn(input.value.trim());
+      dialog.close();
+    } catch (err) {
+      error.textContent = err.message;
+      input.focus();
+    }
+  });
+  fill(dialog, form);
+  dialog.showModal();
+  input.focus();
+}

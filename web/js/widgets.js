@@ -1,0 +1,247 @@
+// Pieces shared by the job pages: state badges, the confirmation dialog, operator actions,
+// the event log (who did what, when) and the files list.
+
+import { ApiError, get, post, TERMINAL } from "./api.js";
+import { fill, fmtBytes, fmtPercent, fmtTime, h } from "./dom.js";
+import { canWrite, onUserChange } from "./session.js";
+
+const STATE_WORDS = {
+  queued: "queued",
+  running: "running",
+  needs_attention: "needs attention",
+  succeeded: "succeeded",
+  failed: "failed",
+  aborted: "aborted",
+};
+
+export function stateBadge(state) {
+  return h("span", { class: `badge state-${state}`, "data-testid": "state", "data-state": state }, STATE_WORDS[state] || state);
+}
+
+export const KIND_WORDS = { scrape: "scraping run", train: "training", evaluate: "evaluation" };
+
+/** One line for a job's progress (the jobs list; the page headers). */
+export function progressSummary(job) {
+  const p = job.progress || {};
+  if (job.kind === "scrape" && Number.isFinite(p.regions)) {
+    const text = `region ${p.region + 1} of ${p.regions}, pass ${p.pass + 1} of ${p.passes}`;
+    const powder = job.result?.powder_recovered ?? p.powder_recovered;
+    return { text: Number.isFinite(powder) ? `${text} · powder ${fmtPercent(powder)}` : text, fraction: scrapeFraction(p, job) };
+  }
+  if (job.kind === "train" && Number.isFinite(p.total_steps)) {
+    const fraction = p.total_steps ? p.steps / p.total_steps : 0;
+    return { text: `${p.steps.toLocaleString()} of ${p.total_steps.toLocaleString()} steps`, fraction: job.state === "succeeded" ? 1 : fraction };
+  }
+  if (job.kind === "evaluate" && job.result && Number.isFinite(job.result.success_rate)) {
+    return { text: `success ${fmtPercent(job.result.success_rate, 0)} over ${job.result.episodes} episodes`, fraction: 1 };
+  }
+  return { text: job.state === "queued" ? "waiting for a free slot" : TERMINAL.has(job.state) ? "" : "starting…", fraction: job.state === "succeeded" ? 1 : null };
+}
+
+function scrapeFraction(p, job) {
+  if (job.state === "succeeded") return 1;
+  const total = p.regions * p.passes;
+  return total ? (p.region * p.passes + p.pass) / total : null;
+}
+
+export function progressBar(fraction, label) {
+  if (fraction === null || fraction === undefined) return null;
+  const value = Math.round(Math.min(Math.max(fraction, 0), 1) * 100);
+  return h("progress", { max: 100, value, "aria-label": label || `${value} %` }, `${value} %`);
+}
+
+/**
+ * A modal confirmation. Resolves true when confirmed. Focus starts on Cancel (the safe choice)
+ * and returns to the button that opened it.
+ */
+export function confirmDialog({ title, body, confirmLabel, danger = false }) {
+  const dialog = document.getElementById("dialog");
+  const opener = document.activeElement;
+  return new Promise((resolve) => {
+    const cancel = h("button", { type: "button", class: "secondary", value: "cancel" }, "Cancel");
+    const confirm = h("button", { type: "button", class: danger ? "danger" : "primary", value: "confirm", "data-testid": "confirm" }, confirmLabel);
+    let answered = false;
+    const done = (answer) => {
+      if (answered) return;
+      answered = true;
+      dialog.close();
+      opener?.focus?.();
+      resolve(answer);
+    };
+    cancel.addEventListener("click", () => done(false));
+    confirm.addEventListener("click", () => done(true));
+    dialog.addEventListener("close", () => done(false), { once: true });
+    fill(
+      dialog,
+      h("h2", { id: "dialog-title" }, title),
+      h("div", { class: "dialog-body" }, body),
+      h("div", { class: "actions" }, cancel, confirm),
+    );
+    dialog.setAttribute("aria-labelledby", "dialog-title");
+    dialog.showModal();
+    cancel.focus();
+  });
+}
+
+/**
+ * Reset and Abort for a job, enabled only for operators and only in the states that allow them.
+ * Returns {el, update(job)}. onDone(job) gets the record the service answers with.
+ */
+export function jobActions(job, { onDone = () => {}, onError = () => {} } = {}) {
+  let current = job;
+  const note = h("p", { class: "note", "data-testid": "actions-note" });
+  const reset = h("button", { type: "button", class: "primary", "data-testid": "reset" }, "Reset");
+  const abort = h("button", { type: "button", class: "danger", "data-testid": "abort" }, "Abort");
+  reset.addEventListener("click", async () => {
+    const ok = await confirmDialog({
+      title: "Resume the run?",
+      body: [h("p", {}, "Only confirm once the scraper is free: nothing holds it in the vial and the vial stands upright in its rack."), h("p", {}, "The robot re-homes and repeats the interrupted pass.")],
+      confirmLabel: "The scraper is free: reset",
+    });
+    if (ok) act("reset");
+  });
+  abort.addEventListener("click", async () => {
+    const what = current.kind === "scrape" ? "The robot retreats if it can and puts the tool back; the run ends as aborted." : "The job stops (training saves a checkpoint) and ends as aborted.";
+    const ok = await confirmDialog({ title: `Abort ${KIND_WORDS[current.kind] || "job"} ${current.id}?`, body: h("p", {}, what), confirmLabel: "Abort the job", danger: true });
+    if (ok) act("abort");
+  });
+  async function act(action) {
+    reset.disabled = abort.disabled = true;
+    try {
+      onDone(await post(`/api/jobs/${current.id}/${action}`));
+    } catch (err) {
+      onError(err instanceof ApiError && err.status === 409 ? `${action} refused: ${err.message}` : err.message);
+    } finally {
+      update(current);
+    }
+  }
+  const el = h("div", { class: "job-actions" }, reset, abort, note);
+  function update(next) {
+    current = next;
+    const waiting = current.state === "needs_attention";
+    reset.hidden = current.kind !== "scrape" || !waiting;
+    abort.hidden = TERMINAL.has(current.state);
+    reset.disabled = !canWrite() || !waiting;
+    abort.disabled = !canWrite() || Boolean(current.abort_requested_by);
+    note.textContent = TERMINAL.has(current.state)
+      ? ""
+      : !canWrite()
+        ? "Viewing only: sign in with an operator token to reset or abort."
+        : current.abort_requested_by
+          ? `Abort requested by ${current.abort_requested_by}; stopping…`
+          : "";
+  }
+  const unsubscribe = onUserChange(() => update(current));
+  update(job);
+  return { el, update, dispose: unsubscribe };
+}
+
+/** The job's events from the store (who acted, when), refreshed on demand; newest at the top. */
+export function eventLog(jobId) {
+  const list = h("ol", { class: "event-log", "data-testid": "event-log", reversed: true });
+  const el = h("section", { class: "card", "aria-labelledby": `events-${jobId}` }, h("h2", { id: `events-${jobId}` }, "Event log"), list);
+  let after = 0;
+  const rows = [];
+  // One request at a time: two in flight with the same `after` would list the same events twice.
+  let running = null;
+  let again = false;
+  function refresh() {
+    if (running) {
+      again = true;
+      return running;
+    }
+    running = load().finally(() => {
+      running = null;
+      if (again) {
+        again = false;
+        refresh();
+      }
+    });
+    return running;
+  }
+  async function load() {
+    let events;
+    try {
+      events = await get(`/api/jobs/${jobId}/events?after=${after}`);
+    } catch {
+      return; // the next refresh tries again
+    }
+    for (const event of events) {
+      after = Math.max(after, event.id);
+      const important = ["stuck", "needs_attention", "force_limit", "toppled", "reset_requested", "abort_requested", "reset"].includes(event.kind) || event.data?.to === "needs_attention";
+      rows.unshift(
+        h(
+          "li",
+          { class: important ? "important" : "" },
+          h("time", { datetime: event.created_at }, fmtTime(event.created_at)),
+          h("span", { class: "event-kind" }, event.kind.replaceAll("_", " ")),
+          event.by ? h("strong", { class: "event-by" }, event.by) : null,
+          h("span", { class: "event-message" }, event.message),
+        ),
+      );
+    }
+    if (events.length) fill(list, rows);
+  }
+  refresh();
+  return { el, refresh };
+}
+
+/** The job's files with download links; models first. */
+export function filesList(jobId, { title = "Files", filter = () => true, emptyText = "No files yet." } = {}) {
+  const body = h("div", {});
+  const el = h("section", { class: "card", "aria-label": title }, h("h2", {}, title), body);
+  async function refresh() {
+    let files;
+    try {
+      files = (await get(`/api/jobs/${jobId}/files`)).filter(filter);
+    } catch (err) {
+      fill(body, h("p", { class: "note" }, `Files unavailable: ${err.message}`));
+      return [];
+    }
+    if (!files.length) {
+      fill(body, h("p", { class: "note" }, emptyText));
+      return files;
+    }
+    fill(
+      body,
+      h(
+        "table",
+        { class: "files" },
+        h("thead", {}, h("tr", {}, h("th", { scope: "col" }, "File"), h("th", { scope: "col", class: "num" }, "Size"), h("th", { scope: "col" }, "Written"))),
+        h(
+          "tbody",
+          {},
+          files.map((file) =>
+            h("tr", {}, h("td", {}, h("a", { href: file.url, download: file.path.split("/").pop() }, file.path)), h("td", { class: "num" }, fmtBytes(file.size)), h("td", {}, fmtTime(file.modified))),
+          ),
+        ),
+      ),
+    );
+    return files;
+  }
+  refresh();
+  return { el, refresh };
+}
+
+/** Title, state, who and when, and the stream status, for the top of a job page. */
+export function jobHeader(job, streamStatusEl) {
+  const badge = h("span", {}, stateBadge(job.state));
+  const meta = h("p", { class: "meta" });
+  const el = h("header", { class: "job-header" }, h("div", {}, h("p", { class: "crumbs" }, h("a", { href: "#/" }, "Jobs"), " / ", job.id), h("h1", {}, `${capitalise(KIND_WORDS[job.kind] || job.kind)} ${job.id} `, badge), meta), streamStatusEl);
+  function update(next) {
+    fill(badge, stateBadge(next.state));
+    fill(
+      meta,
+      `Submitted by ${next.submitted_by} at ${fmtTime(next.created_at)}`,
+      next.started_at ? ` · started ${fmtTime(next.started_at)}` : "",
+      next.finished_at ? ` · ended ${fmtTime(next.finished_at)}` : "",
+      next.exit_reason ? h("span", { class: "exit-reason" }, ` · ${next.exit_reason}`) : "",
+    );
+  }
+  update(job);
+  return { el, update };
+}
+
+export function capitalise(text) {
+  return text ? text[0].toUpperCase() + text.slice(1) : text;
+}
