@@ -161,30 +161,26 @@ class LiveViewers:
             replay = self._replays.get(job.id)
             if replay is not None and replay.process.poll() is None:
                 replay.last_used = time.monotonic()
-                return replay.port
-            port = free_port()
-            log = open(Path(job.run_dir) / "replay.log", "ab")  # noqa: SIM115
-            try:
-                process = subprocess.Popen(
-                    [
-                        sys.executable,
-                        "-m",
-                        "server.replay",
-                        job.run_dir,
-                        "--host",
-                        self.settings.host,
-                        "--port",
-                        str(port),
-                    ],
-                    stdout=log,
-                    stderr=subprocess.STDOUT,
-                    start_new_session=True,
-                )
-            finally:
-                log.close()
-            self._replays[job.id] = _Replay(process, port, time.monotonic())
+                port = replay.port
+            else:
+                port = self._start_replay(job)
+        # Started by this request or by another one a moment ago: either way, wait until it answers.
         if not _wait_http(f"http://127.0.0.1:{port}/", timeout=60):
             raise RuntimeError(f"the replay of job {job.id} did not start (see its replay.log)")
+        return port
+
+    def _start_replay(self, job: Job) -> int:
+        """A replay process for ``job`` (called under the lock)."""
+        port = free_port()
+        command = [sys.executable, "-m", "server.replay", job.run_dir, "--host", self.settings.host]
+        log = open(Path(job.run_dir) / "replay.log", "ab")  # noqa: SIM115  (the child holds it)
+        try:
+            process = subprocess.Popen(
+                [*command, "--port", str(port)], stdout=log, stderr=subprocess.STDOUT, start_new_session=True
+            )
+        finally:
+            log.close()
+        self._replays[job.id] = _Replay(process, port, time.monotonic())
         return port
 
     def _reap(self) -> None:

@@ -13,6 +13,7 @@ import pytest
 
 from tests.server.conftest import TOKENS, Api, kill_leftover_workers, make_settings
 from tests.server.test_openapi_fuzz import serving
+from tests.telemetry.conftest import free_port
 
 playwright_api = pytest.importorskip("playwright.sync_api")
 
@@ -46,7 +47,16 @@ class Service:
 
 @pytest.fixture(scope="session")
 def service(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Service]:
-    settings = make_settings(tmp_path_factory.mktemp("e2e") / "data", max_concurrent_jobs=4)
+    settings = make_settings(
+        tmp_path_factory.mktemp("e2e") / "data",
+        max_concurrent_jobs=4,
+        # The live viewers too, as a chemist gets them: Rerun's web viewer, viser views and replays.
+        rerun_viewer=True,
+        viser_view=True,
+        rerun_grpc_port=free_port(),
+        rerun_web_port=free_port(),
+        port=free_port(),
+    )
     try:
         with serving(settings) as url, httpx.Client(base_url=url, timeout=30) as client:
             service = Service(url, Api(client, settings))  # type: ignore[arg-type]  (httpx.Client has the same calls)

@@ -6,6 +6,7 @@ from __future__ import annotations
 import re
 from typing import Any
 
+import httpx
 from playwright.sync_api import expect
 
 from tests.e2e.conftest import Service, screenshot, sign_in_as
@@ -120,16 +121,15 @@ def test_a_finished_run_replays(page: Any, service: Service) -> None:
     expect(page.get_by_test_id("powder-map").locator("svg rect").first).to_be_attached()
 
     viewers = page.get_by_test_id("viewers")
-    provided = {name: url for name, url in (job.get("viewers") or {}).items() if url}
+    provided = job["viewers"]
+    assert "recording.rrd" in provided["rerun"] and provided["viser"].endswith(f"/api/jobs/{job['id']}/viser")
     for name in ("viser", "rerun"):
-        if name in provided:
-            expect(viewers.get_by_test_id(f"iframe-{name}")).to_have_attribute("src", provided[name])
-            expect(viewers.get_by_test_id(f"open-{name}")).to_have_attribute("href", provided[name])
-            expect(viewers.get_by_test_id(f"open-{name}")).to_have_attribute("target", "_blank")
-    if "recording" in provided:
-        expect(viewers.get_by_test_id("recording")).to_have_attribute("href", provided["recording"])
-    if not provided:
-        expect(viewers.get_by_test_id("no-viewers")).to_be_visible()
+        expect(viewers.get_by_test_id(f"iframe-{name}")).to_have_attribute("src", provided[name])
+        expect(viewers.get_by_test_id(f"open-{name}")).to_have_attribute("href", provided[name])
+        expect(viewers.get_by_test_id(f"open-{name}")).to_have_attribute("target", "_blank")
+        # What the frame shows answers: the replay (started on demand) and the bundled Rerun viewer.
+        assert httpx.get(provided[name], follow_redirects=True, timeout=60).status_code == 200, name
+    expect(viewers.get_by_test_id("recording")).to_have_attribute("href", provided["recording"])
     files = page.get_by_role("region", name="Files")
     expect(files.get_by_role("link", name="summary.json")).to_be_visible()
     screenshot(page, "scrape-replay")

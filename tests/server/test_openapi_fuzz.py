@@ -22,13 +22,14 @@ from schemathesis.checks import not_a_server_error, response_schema_conformance,
 from server.app import create_app
 from server.settings import Settings
 from tests.server.conftest import auth, kill_leftover_workers, make_settings
+from tests.telemetry.conftest import free_port
 
 CHECKS = [not_a_server_error, status_code_conformance, response_schema_conformance]
 
 
 def test_no_request_makes_the_service_fail(tmp_path: Path) -> None:
     # One slot: fuzzed submissions queue up instead of starting dozens of workers.
-    service_settings = make_settings(tmp_path / "data", max_concurrent_jobs=1)
+    service_settings = make_settings(tmp_path / "data", max_concurrent_jobs=1, port=free_port())
     try:
         with serving(service_settings) as base_url:
             schema = schemathesis.openapi.from_url(f"{base_url}/openapi.json")
@@ -49,7 +50,10 @@ def test_no_request_makes_the_service_fail(tmp_path: Path) -> None:
 @contextmanager
 def serving(service_settings: Settings) -> Iterator[str]:
     """The service on a real uvicorn server on loopback, in a thread of this process."""
-    config = uvicorn.Config(create_app(service_settings), host="127.0.0.1", port=0, log_level="warning")
+    # On the settings' port: the links the service gives (viewers, recordings) name it.
+    config = uvicorn.Config(
+        create_app(service_settings), host="127.0.0.1", port=service_settings.port, log_level="warning"
+    )
     server = uvicorn.Server(config)
     thread = threading.Thread(target=server.run, daemon=True)
     thread.start()
