@@ -29,6 +29,9 @@ class TrainParams(TrainConfig):
     """A training job: a TrainConfig (its ``preset`` fills in the hyperparameters not given), and
     ``seeds`` for an experiment (one process per seed, aggregated curves)."""
 
+    preset: Annotated[
+        str, Field(description="Hyperparameters of hyperparams.yml.", json_schema_extra={"enum": sorted(load_presets())})
+    ] = "cpu"
     seeds: Annotated[list[Annotated[int, Field(ge=0, le=2**31 - 1)]] | None, Field(min_length=1, max_length=32)] = None
     workers: Annotated[int | None, Field(ge=1, le=64, description="Seeds trained at once (default: cores).")] = None
 

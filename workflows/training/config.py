@@ -86,7 +86,7 @@ class TrainConfig(_Model):
     """One training run. Without ``curriculum`` it is a single stage of ``steps`` on the env's own start."""
 
     algo: Algo = Algo.tqc
-    env_id: str = "scrapelab/PandaScrape-v0"
+    env_id: Annotated[str, Field(json_schema_extra={"enum": list(ENV_IDS)})] = "scrapelab/PandaScrape-v0"
     env_kwargs: dict[str, Any] = Field(default_factory=dict, description="vial, scraper, powder, reward, ...")
     preset: str = "cpu"
     hyperparams: Hyperparams = Field(default_factory=Hyperparams)

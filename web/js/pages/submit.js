@@ -7,8 +7,7 @@ import { ParamForm, parseIntList } from "../forms.js";
 import { loadSchemas, property, propertyNames } from "../schema.js";
 import { canWrite, onUserChange } from "../session.js";
 
-// Not enumerated in the schema (plain strings validated server-side), so listed here; the service
-// names the allowed values in its 422 if these drift (see workflows/__init__.py ENV_IDS, hyperparams.yml).
+// Readable labels for the values the schema enumerates (a value without one shows as itself).
 const ENVS = [
   ["scrapelab/PandaScrape-v0", "Experiment I: start at the top of the vial, inside (PandaScrape-v0)"],
   ["scrapelab/PandaInsertScrape-v0", "Experiment II: start outside, insert, then scrape (PandaInsertScrape-v0)"],
@@ -203,11 +202,11 @@ function numberOf(row, path) {
 
 function trainForm(form) {
   const P = (name) => property("TrainParams", name);
-  const env = form.field("env_id", { ...P("env_id"), type: "enum", enum: ENVS.map(([v]) => v) }, { label: "Task" });
-  for (const option of env.input.options) option.textContent = Object.fromEntries(ENVS)[option.value];
+  const env = form.field("env_id", P("env_id"), { label: "Task" });
+  for (const option of env.input.options) option.textContent = Object.fromEntries(ENVS)[option.value] || option.value;
   env.classList.add("wide");
-  const preset = form.field("preset", { ...P("preset"), type: "enum", enum: PRESETS.map(([v]) => v) }, { label: "Preset", hint: "Hyperparameters (workflows/training/hyperparams.yml)." });
-  for (const option of preset.input.options) option.textContent = Object.fromEntries(PRESETS)[option.value];
+  const preset = form.field("preset", P("preset"), { label: "Preset", hint: "Hyperparameters (workflows/training/hyperparams.yml)." });
+  for (const option of preset.input.options) option.textContent = Object.fromEntries(PRESETS)[option.value] || option.value;
   const steps = form.field("steps", P("steps"), { label: "Steps per seed" });
   const seeds = form.field("seeds", { ...P("seeds"), type: "string" }, { label: "Seeds", initial: "0", hint: "One seed: a single run; several (e.g. 0 1 2): an experiment with mean ± s.e. curves." });
   // One seed is a plain run (its policy can be scraped with); several make an experiment.
