@@ -10,13 +10,13 @@ from __future__ import annotations
 from collections.abc import Callable
 from enum import StrEnum
 from pathlib import Path
-from typing import Annotated, Any, Self
+from typing import Annotated, Any, Literal, Self
 
 from pydantic import BaseModel, Field, model_validator
 
 from workflows.scraping.params import ScrapeParams
 from workflows.training.assessment import EvaluateParams
-from workflows.training.config import TrainConfig, load_presets
+from workflows.training.config import CurriculumStage, TrainConfig, load_presets, paper_curriculum
 
 
 class JobKind(StrEnum):
@@ -30,8 +30,13 @@ class TrainParams(TrainConfig):
     ``seeds`` for an experiment (one process per seed, aggregated curves)."""
 
     preset: Annotated[
-        str, Field(description="Hyperparameters of hyperparams.yml.", json_schema_extra={"enum": sorted(load_presets())})
+        str, Field(description="Hyperparameters (hyperparams.yml).", json_schema_extra={"enum": sorted(load_presets())})
     ] = "cpu"
+    # Wider than TrainConfig's on input: "paper" becomes the paper's stages before validation.
+    curriculum: Annotated[
+        list[CurriculumStage] | Literal["paper"] | None,
+        Field(description="Stages, or 'paper': the paper's two (top of the vial to 90 %, then outside) over steps."),
+    ] = None  # type: ignore[assignment]
     seeds: Annotated[list[Annotated[int, Field(ge=0, le=2**31 - 1)]] | None, Field(min_length=1, max_length=32)] = None
     workers: Annotated[int | None, Field(ge=1, le=64, description="Seeds trained at once (default: cores).")] = None
 
@@ -46,7 +51,12 @@ class TrainParams(TrainConfig):
             raise ValueError(f"unknown preset {preset!r}: use one of {', '.join(sorted(presets))}")
         entry = dict(presets[preset])
         hyper = {**entry.pop("hyperparams", {}), **(data.get("hyperparams") or {})}
-        return {**entry, **data, "preset": preset, "hyperparams": hyper}
+        merged = {**entry, **data, "preset": preset, "hyperparams": hyper}
+        if merged.get("curriculum") == "paper":
+            steps = merged.get("steps", TrainConfig.model_fields["steps"].default)
+            if isinstance(steps, int) and steps >= 1:
+                merged["curriculum"] = [stage.model_dump() for stage in paper_curriculum(steps)]
+        return merged
 
     @model_validator(mode="after")
     def _distinct_seeds(self) -> Self:

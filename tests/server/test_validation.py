@@ -61,3 +61,16 @@ def test_a_policy_from_a_running_or_failed_training_job_is_refused(service: Api)
     assert "has no policy.zip yet" in response.json()["detail"][0]["msg"]
     service.post(train["id"], "abort")
     service.wait(train["id"], "aborted", timeout=60)
+
+
+def test_the_papers_curriculum_is_named_and_expanded_over_the_steps(service: Api) -> None:
+    stages = service.client.get("/api/curricula/paper", params={"steps": 1000}).json()
+    assert [(s["name"], s["max_steps"], s["promote_at"]) for s in stages] == [
+        ("top_of_vial", 500, 0.9),
+        ("outside", 500, None),
+    ]
+    job = service.submit("train", {"curriculum": "paper", "steps": 1000, "eval": {"every": 500, "episodes": 1}})
+    assert job["params"]["curriculum"] == stages  # the record holds what runs, not the name
+    service.post(job["id"], "abort")
+    service.wait(job["id"], "aborted", timeout=60)
+    assert service.client.get("/api/curricula/paper", params={"steps": 1}).status_code == 422

@@ -16,18 +16,8 @@ const PRESETS = [
   ["cpu", "cpu: small networks, tuned for a few CPU cores"],
   ["paper", "paper: the paper's hyperparameters (3 x 512, batch 2048)"],
 ];
-// The start boxes of workflows/envs/config.py (START_INSIDE_TOP, START_OUTSIDE), for the paper's curriculum.
-const START_INSIDE_TOP = { low: [0.0, 0.006, 0.05], high: [0.0, 0.006, 0.05] };
-const START_OUTSIDE = { low: [-0.02, -0.02, 0.07], high: [0.02, 0.02, 0.085] };
-
-/** workflows/training/config.py paper_curriculum: the top of the vial until 90 % success or half the budget, then outside. */
-function paperCurriculum(steps) {
-  const first = Math.max(Math.floor(steps / 2), 1);
-  return [
-    { name: "top_of_vial", start: START_INSIDE_TOP, max_steps: first, promote_at: 0.9 },
-    { name: "outside", start: START_OUTSIDE, max_steps: Math.max(steps - first, 1), promote_at: null },
-  ];
-}
+/** The paper's curriculum over `steps`, as the service defines it (workflows/training/config.py). */
+const paperCurriculum = (steps) => get(`/api/curricula/paper?steps=${Math.max(2, steps || 2)}`);
 
 const FORMS = {
   scrape: { title: "Scraping run", build: scrapeForm },
@@ -282,22 +272,23 @@ function curriculumEditor(form, totalSteps) {
     };
     stagesBox.insertBefore(row, addButton);
   };
-  const addButton = h("button", { type: "button", class: "secondary", onclick: () => addStage(paperCurriculum(totalSteps())[1]) }, "Add a stage");
+  const addButton = h("button", { type: "button", class: "secondary", onclick: async () => addStage((await paperCurriculum(totalSteps()))[1]) }, "Add a stage");
   stagesBox.append(addButton);
 
   const choice = (value, label) =>
     h("label", { class: "radio" }, h("input", { type: "radio", name: "curriculum-mode", value, checked: value === "none" }), label);
   const radios = h("div", { class: "radios", role: "radiogroup", "aria-label": "Curriculum" }, choice("none", "None: every episode from the task's own start"), choice("paper", "The paper's two stages"), choice("custom", "Custom stages"));
   const mode = () => radios.querySelector("input:checked").value;
-  radios.addEventListener("change", () => {
+  radios.addEventListener("change", async () => {
     stagesBox.hidden = mode() !== "custom";
     paperNote.hidden = mode() !== "paper";
-    const [top, outside] = paperCurriculum(totalSteps());
-    paperNote.textContent = `top_of_vial (start inside, at the top) for up to ${top.max_steps} steps or until 90 % evaluation success, then outside (start above the vial) for ${outside.max_steps} steps.`;
-    if (mode() === "custom" && count === 0) paperCurriculum(totalSteps()).forEach(addStage);
+    const stages = await paperCurriculum(totalSteps());
+    const [top, outside] = stages;
+    paperNote.textContent = `${top.name} (start inside, at the top) for up to ${top.max_steps} steps or until ${Math.round(top.promote_at * 100)} % evaluation success, then ${outside.name} (start above the vial) for ${outside.max_steps} steps.`;
+    if (mode() === "custom" && count === 0) stages.forEach(addStage);
   });
   form.value("curriculum", () => {
-    if (mode() === "paper") return paperCurriculum(totalSteps());
+    if (mode() === "paper") return "paper"; // the service expands it over the steps sent
     if (mode() === "custom") return [...stagesBox.querySelectorAll(".stage")].map((row) => row.readStage());
     return null;
   });
