@@ -1,7 +1,7 @@
 # The scrapelab service: REST API, dashboard and job runner, with SQLite in the /data volume.
 #
 #   docker build -t scrapelab .
-#   docker run -p 8000:8000 -v scrapelab-data:/data \
+#   docker run -p 8000:8000 -p 9090:9090 -p 9876:9876 -v scrapelab-data:/data \
 #       -e SCRAPELAB_API_TOKENS="operator:<secret>:alice,viewer:<secret>" scrapelab
 #
 # Listening beyond loopback (as a container must) needs API tokens: without them the service
@@ -31,7 +31,10 @@ RUN pip install ".[postgres]" \
 
 USER scrapelab
 VOLUME ["/data"]
-EXPOSE 8000
+# 8000 the API and dashboard; 9090 and 9876 Rerun's web viewer and gRPC proxy. Each scraping run's
+# live viser view listens on a free port of its own: publish them with --network host, or run with
+# SCRAPELAB_VISER_VIEW=false (replays and recordings still work through port 8000 and 9090).
+EXPOSE 8000 9090 9876
 HEALTHCHECK --interval=30s --timeout=5s --start-period=30s \
     CMD python -c "import urllib.request; urllib.request.urlopen('http://127.0.0.1:8000/api/health', timeout=4)"
 CMD ["scrapelab", "serve"]
