@@ -31,9 +31,9 @@ RUN pip install ".[postgres]" \
 
 USER scrapelab
 VOLUME ["/data"]
-# 8000 the API and dashboard; 9090 and 9876 Rerun's web viewer and gRPC proxy. Each scraping run's
-# live viser view listens on a free port of its own: publish them with --network host, or run with
-# SCRAPELAB_VISER_VIEW=false (replays and recordings still work through port 8000 and 9090).
+# 8000 the API and dashboard; 9090 and 9876 Rerun's web viewer and gRPC proxy. A scraping run's
+# viser view (live, or a replay) listens on a free port of its own: for those, run with
+# --network host; recordings and the Rerun viewer need only the three ports here.
 EXPOSE 8000 9090 9876
 HEALTHCHECK --interval=30s --timeout=5s --start-period=30s \
     CMD python -c "import urllib.request; urllib.request.urlopen('http://127.0.0.1:8000/api/health', timeout=4)"
