@@ -11,7 +11,10 @@ taken per round; the median over rounds is reported, with the quartiles. The rat
 apart, as are frames written and dropped (a frame the recorder could not keep up with is dropped,
 never waited for).
 
-    python benchmarks/telemetry_overhead.py --rounds 20 --regions 4 --passes 2 [--hosting thread process]
+    python benchmarks/telemetry_overhead.py --rounds 20 --regions 4 --passes 2 [--hosting thread process job]
+
+``job`` is what the service's jobs run (workflows/telemetry/job.py): every frame to the file, a
+preview of at most 30 frames a second to the live stream and view.
 """
 
 from __future__ import annotations
@@ -34,6 +37,7 @@ import torch
 from workflows.scraping.params import ScrapeParams
 from workflows.scraping.runner import run_scrape
 from workflows.telemetry import fan_out, recorder_for_scrape, view_for_scrape
+from workflows.telemetry.job import run_telemetry
 from workflows.telemetry.subprocess_host import SubprocessConsumer
 
 _GRPC_SERVER = """
@@ -66,7 +70,28 @@ def run_off(params: ScrapeParams) -> dict[str, Any]:
     return {"steps_per_s": summary["control_steps"] / summary["duration_s"], "steps": summary["control_steps"]}
 
 
+def run_as_job(params: ScrapeParams, out: Path, grpc_url: str) -> dict[str, Any]:
+    """What a job of the service runs (workflows/telemetry/job.py): every frame to the file, a
+    preview of at most 30 frames a second to the live Rerun stream and the viser view."""
+    os.environ.update(SCRAPELAB_RERUN_GRPC=grpc_url, SCRAPELAB_VISER_PORT=str(free_port()))
+    start = time.perf_counter()
+    with run_telemetry(params, out, name="benchmark") as sink:
+        setup = time.perf_counter() - start
+        time.sleep(0.5)
+        summary = run_scrape(params, telemetry=sink)
+        start = time.perf_counter()
+    return {
+        "steps_per_s": summary["control_steps"] / summary["duration_s"],
+        "steps": summary["control_steps"],
+        "setup_s": setup,
+        "close_s": time.perf_counter() - start,
+        "rrd_bytes": (out / "recording.rrd").stat().st_size,
+    }
+
+
 def run_on(params: ScrapeParams, out: Path, grpc_url: str, hosting: str) -> dict[str, Any]:
+    if hosting == "job":
+        return run_as_job(params, out, grpc_url)
     start = time.perf_counter()
     recorder: Any
     view: Any
@@ -111,10 +136,16 @@ def summarise(rows: list[dict[str, Any]]) -> dict[str, Any]:
         "ratio_per_round": [round(x, 3) for x in ratios],
         "telemetry_setup_s": round(statistics.median(r["on"]["setup_s"] for r in rows), 2),
         "telemetry_close_s": round(statistics.median(r["on"]["close_s"] for r in rows), 2),
-        "cpu_s_in_run_process_per_run": round(statistics.median(r["on"]["worker_cpu_s"] for r in rows), 3),
-        "frames_recorded_per_run": sorted({r["on"]["frames_recorded"] for r in rows}),
-        "frames_dropped_total": sum(r["on"]["dropped_recorder"] for r in rows),
-        "viser_frames_drawn_per_run": [r["on"]["frames_drawn"] for r in rows],
+        **(
+            {
+                "cpu_s_in_run_process_per_run": round(statistics.median(r["on"]["worker_cpu_s"] for r in rows), 3),
+                "frames_recorded_per_run": sorted({r["on"]["frames_recorded"] for r in rows}),
+                "frames_dropped_total": sum(r["on"]["dropped_recorder"] for r in rows),
+                "viser_frames_drawn_per_run": [r["on"]["frames_drawn"] for r in rows],
+            }
+            if "worker_cpu_s" in rows[0]["on"]
+            else {}
+        ),
         "rrd_mib": round(rows[-1]["on"]["rrd_bytes"] / 2**20, 2),
     }
 
@@ -125,7 +156,7 @@ def main() -> None:
     parser.add_argument("--regions", type=int, default=4)
     parser.add_argument("--passes", type=int, default=2)
     parser.add_argument("--policy", default="scripted", help="'scripted', 'default' (shipped TQC) or a policy path")
-    parser.add_argument("--hosting", nargs="+", choices=["thread", "process"], default=["thread"])
+    parser.add_argument("--hosting", nargs="+", choices=["thread", "process", "job"], default=["thread"])
     args = parser.parse_args()
     torch.set_num_threads(1)
     params = ScrapeParams(policy=args.policy, regions=args.regions, passes=args.passes)

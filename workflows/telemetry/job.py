@@ -12,6 +12,7 @@ from __future__ import annotations
 import contextlib
 import logging
 import os
+import time
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -26,29 +27,51 @@ from workflows.telemetry.viser_view import view_for_scrape
 logger = logging.getLogger(__name__)
 
 RECORDING = "recording.rrd"
+LIVE_FRAMES_PER_S = 30.0
 
 
 @contextlib.contextmanager
 def run_telemetry(params: ScrapeParams, run_dir: Path, name: str, recording_id: str | None = None) -> Iterator[Sink]:
     """A sink for the run's messages: recording (always) and live views (where configured)."""
-    consumers: list[BackgroundConsumer] = []
-    grpc_url = os.environ.get("SCRAPELAB_RERUN_GRPC") or None
-    options: dict[str, Any] = {"grpc_url": grpc_url, "name": name}
+    options: dict[str, Any] = {"name": name}
     if recording_id:
         options["recording_id"] = recording_id
-    consumers.append(SubprocessConsumer(recorder_for_scrape, params, run_dir / RECORDING, **options))
+    # The file gets every frame; the live views a preview of at most LIVE_FRAMES_PER_S, which is
+    # all a screen shows and keeps their cost off the run (a simulated run is 15x real time).
+    recording = SubprocessConsumer(recorder_for_scrape, params, run_dir / RECORDING, **options)
+    live: list[BackgroundConsumer] = []
+    grpc_url = os.environ.get("SCRAPELAB_RERUN_GRPC")
+    if grpc_url:
+        live.append(SubprocessConsumer(recorder_for_scrape, params, None, grpc_url=grpc_url, **options))
     port = os.environ.get("SCRAPELAB_VISER_PORT")
     if port:
         host = os.environ.get("SCRAPELAB_VISER_HOST", "127.0.0.1")
         try:
-            consumers.append(SubprocessConsumer(view_for_scrape, params, host=host, port=int(port)))
+            live.append(SubprocessConsumer(view_for_scrape, params, host=host, port=int(port)))
         except RuntimeError as err:  # a 3D view is a convenience: the run goes on without it
             logger.warning("no viser view: %s", err)
     try:
-        yield fan_out(*(consumer.sink for consumer in consumers))
+        yield fan_out(recording.sink, thinned(fan_out(*(view.sink for view in live)), LIVE_FRAMES_PER_S))
     finally:
-        for consumer in consumers:
+        for consumer in (recording, *live):
             consumer.close()
+
+
+def thinned(sink: Sink, frames_per_s: float) -> Sink:
+    """``sink`` with telemetry frames at most ``frames_per_s`` a second of wall-clock (the rest as is)."""
+    period = 1.0 / frames_per_s
+    last = float("-inf")
+
+    def send(msg: dict[str, Any]) -> None:
+        nonlocal last
+        if msg.get("type") == "telemetry":
+            now = time.monotonic()
+            if now - last < period:
+                return
+            last = now
+        sink(msg)
+
+    return send
 
 
 def scene_params(env_kwargs: dict[str, Any]) -> ScrapeParams:
