@@ -127,6 +127,7 @@ def test_evaluation_episodes_are_recorded_with_their_reward_and_goal(tmp_path):
 KILLED_RUN = textwrap.dedent(
     """
     import sys
+    import time
     from workflows.scraping.params import ScrapeParams
     from workflows.scraping.runner import run_scrape
     from workflows.telemetry import fan_out, recorder_for_scrape
@@ -134,11 +135,19 @@ KILLED_RUN = textwrap.dedent(
     params = ScrapeParams(policy="scripted", regions=24, passes=5)
     recorder = recorder_for_scrape(params, sys.argv[1], flush_every_s=0.2, batch_interval_s=0.05)
 
+    last_step = 0
+
     def progress(msg):
-        if msg["type"] == "telemetry" and msg["step"] % 50 == 0:
-            print(msg["step"], recorder.frames_written, flush=True)
+        global last_step
+        if msg["type"] == "telemetry":
+            last_step = msg["step"]
+            if last_step % 50 == 0:
+                print(last_step, recorder.frames_written, flush=True)
 
     run_scrape(params, telemetry=fan_out(recorder.sink, progress))
+    while True:  # on a loaded machine the recorder may lag the run: wait here to be killed
+        print(last_step, recorder.frames_written, flush=True)
+        time.sleep(0.1)
     """
 )
 
