@@ -16,7 +16,6 @@ import asyncio
 import json
 import os
 import platform
-import socket
 import subprocess
 import sys
 import tempfile
@@ -26,13 +25,9 @@ from typing import Any
 import httpx
 import numpy as np
 
+from server.telemetry import free_port
+
 TOKEN = "bench-operator-token"
-
-
-def free_port() -> int:
-    with socket.socket() as sock:
-        sock.bind(("127.0.0.1", 0))
-        return int(sock.getsockname()[1])
 
 
 async def load(base: str, paths: list[str], rate: float, seconds: float) -> dict[str, Any]:

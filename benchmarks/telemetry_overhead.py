@@ -23,7 +23,6 @@ import argparse
 import json
 import os
 import platform
-import socket
 import statistics
 import subprocess
 import sys
@@ -34,6 +33,7 @@ from typing import Any
 
 import torch
 
+from server.telemetry import free_port
 from workflows.scraping.params import ScrapeParams
 from workflows.scraping.runner import run_scrape
 from workflows.telemetry import fan_out, recorder_for_scrape, view_for_scrape
@@ -48,12 +48,6 @@ hub.serve_grpc(grpc_port=int(sys.argv[1]))
 print("ready", flush=True)
 sys.stdin.read()  # until the benchmark closes the pipe
 """
-
-
-def free_port() -> int:
-    with socket.socket() as probe:
-        probe.bind(("127.0.0.1", 0))
-        return int(probe.getsockname()[1])
 
 
 def start_grpc_server() -> tuple[subprocess.Popen[str], str]:

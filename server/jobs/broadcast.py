@@ -43,10 +43,6 @@ class Broadcaster:
         with self._lock:
             self._subscriptions.get(subscription.topic, set()).discard(subscription)
 
-    def has_subscribers(self, topic: str) -> bool:
-        with self._lock:
-            return bool(self._subscriptions.get(topic))
-
     def publish(self, topic: str, item: dict[str, Any]) -> None:
         """From any thread."""
         with self._lock:

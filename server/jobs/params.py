@@ -16,7 +16,7 @@ from pydantic import BaseModel, Field, model_validator
 
 from workflows.scraping.params import ScrapeParams
 from workflows.training.assessment import EvaluateParams
-from workflows.training.config import CurriculumStage, TrainConfig, load_presets, paper_curriculum
+from workflows.training.config import CurriculumStage, TrainConfig, load_presets, paper_curriculum, with_preset
 
 
 class JobKind(StrEnum):
@@ -45,13 +45,7 @@ class TrainParams(TrainConfig):
     def _apply_preset(cls, data: Any) -> Any:
         if not isinstance(data, dict):
             return data
-        presets = load_presets()
-        preset = data.get("preset", "cpu")
-        if preset not in presets:
-            raise ValueError(f"unknown preset {preset!r}: use one of {', '.join(sorted(presets))}")
-        entry = dict(presets[preset])
-        hyper = {**entry.pop("hyperparams", {}), **(data.get("hyperparams") or {})}
-        merged = {**entry, **data, "preset": preset, "hyperparams": hyper}
+        merged = with_preset(data.get("preset", "cpu"), data)
         if merged.get("curriculum") == "paper":
             steps = merged.get("steps", TrainConfig.model_fields["steps"].default)
             if isinstance(steps, int) and steps >= 1:

@@ -34,8 +34,6 @@ logger = logging.getLogger("scrapelab.supervisor")
 
 ABORT_ASKED, ABORT_TERM, ABORT_KILL = 1, 2, 3
 PROGRESS_WRITE_PERIOD_S = 1.0
-# Run states of a scraping run that are "running" for the job (needs_attention is its own state).
-_RESUMED = "resumed"
 
 
 class JobNotFound(KeyError):
@@ -265,7 +263,7 @@ class Supervisor:
                 if run_state == JobState.needs_attention.value and job.state == JobState.running.value:
                     transition(session, job, JobState.needs_attention, str(msg.get("reason", "")))
                 elif run_state not in {s.value for s in TERMINAL} and job.state == JobState.needs_attention.value:
-                    transition(session, job, JobState.running, f"{_RESUMED}: {run_state}")
+                    transition(session, job, JobState.running, f"resumed: {run_state}")
             except IllegalTransition:
                 pass  # a late message after the job's end changes nothing
         elif kind == "event":

@@ -1,5 +1,4 @@
 import os
-import socket
 from collections import Counter
 from pathlib import Path
 
@@ -16,12 +15,6 @@ RERUN_BINARY = Path(rerun_cli.__file__).parent / "rerun"
 def tiny_params(**overrides) -> ScrapeParams:
     """Two regions, one pass each, the scripted controller: about 100 control steps."""
     return ScrapeParams(policy="scripted", regions=2, passes=1, **overrides)
-
-
-def free_port() -> int:
-    with socket.socket() as probe:
-        probe.bind(("127.0.0.1", 0))
-        return probe.getsockname()[1]
 
 
 def temporal_rows(path: Path) -> Counter:

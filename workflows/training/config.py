@@ -154,13 +154,18 @@ def build_config(
     hyperparams_file: Path | None = None,
 ) -> TrainConfig:
     """A TrainConfig from a preset of the hyperparameter file, with fields overridden (validated)."""
+    return TrainConfig.model_validate(with_preset(preset, overrides or {}, hyperparams_file))
+
+
+def with_preset(preset: str, overrides: dict[str, Any], hyperparams_file: Path | None = None) -> dict[str, Any]:
+    """The preset's fields under ``overrides`` (hyperparameters merged one by one), not yet validated."""
     presets = load_presets(hyperparams_file or HYPERPARAMS_FILE)
     if preset not in presets:
         raise ValueError(f"unknown preset {preset!r}: use one of {', '.join(sorted(presets))}")
     entry = dict(presets[preset])
-    overrides = dict(overrides or {})
-    hyper = {**entry.pop("hyperparams", {}), **overrides.pop("hyperparams", {})}
-    return TrainConfig.model_validate({**entry, **overrides, "preset": preset, "hyperparams": hyper})
+    overrides = dict(overrides)
+    hyper = {**entry.pop("hyperparams", {}), **(overrides.pop("hyperparams", None) or {})}
+    return {**entry, **overrides, "preset": preset, "hyperparams": hyper}
 
 
 def load_config_file(path: Path) -> TrainConfig:
