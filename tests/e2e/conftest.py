@@ -11,9 +11,9 @@ from typing import Any
 import httpx
 import pytest
 
+from server.telemetry import free_port
 from tests.server.conftest import TOKENS, Api, kill_leftover_workers, make_settings
 from tests.server.test_openapi_fuzz import serving
-from tests.telemetry.conftest import free_port
 
 playwright_api = pytest.importorskip("playwright.sync_api")
 

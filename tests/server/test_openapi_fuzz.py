@@ -21,8 +21,8 @@ from schemathesis.checks import not_a_server_error, response_schema_conformance,
 
 from server.app import create_app
 from server.settings import Settings
+from server.telemetry import free_port
 from tests.server.conftest import auth, kill_leftover_workers, make_settings
-from tests.telemetry.conftest import free_port
 
 CHECKS = [not_a_server_error, status_code_conformance, response_schema_conformance]
 

@@ -9,8 +9,9 @@ import urllib.request
 import httpx
 
 from server.settings import Settings
+from server.telemetry import free_port
 from tests.server.conftest import SMALL_SCRAPE, STUCK_SCRAPE, Api, make_settings, running_service
-from tests.telemetry.conftest import free_port, temporal_rows
+from tests.telemetry.conftest import temporal_rows
 from workflows.telemetry import rerun_layout as paths
 
 

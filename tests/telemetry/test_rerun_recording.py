@@ -10,10 +10,10 @@ import gymnasium as gym
 import pytest
 from rerun.chunk import RrdReader
 
+from server.telemetry import free_port
 from tests.telemetry.conftest import (
     RERUN_BINARY,
     column,
-    free_port,
     rerun_env,
     static_entities,
     temporal_rows,

@@ -14,7 +14,8 @@ import websockets.sync.client
 import zstandard
 from websockets.exceptions import ConnectionClosed
 
-from tests.telemetry.conftest import free_port, tiny_params
+from server.telemetry import free_port
+from tests.telemetry.conftest import tiny_params
 from workflows.scraping.runner import run_scrape
 from workflows.telemetry import ScrapeScene, ViserReplay, ViserView, fan_out, load_messages
 from workflows.telemetry.scene import powder_colours
