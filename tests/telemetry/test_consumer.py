@@ -1,5 +1,6 @@
 """Telemetry never holds up the run: a stalled consumer loses frames, not time; hosting in a child."""
 
+import os
 import signal
 import subprocess
 import sys
@@ -107,11 +108,31 @@ def test_a_recorder_in_a_child_process_records_the_run(tmp_path):
     params = tiny_params()
     path = tmp_path / "recording.rrd"
     recorder = SubprocessConsumer(recorder_for_scrape, params, path)
-    assert recorder.info["path"] == str(path) and recorder.process.is_alive()
+    assert recorder.info["path"] == str(path) and recorder.process.poll() is None
     summary = run_scrape(params, telemetry=recorder.sink)
     recorder.close()
     assert recorder.info["frames_written"] == summary["control_steps"]
     assert temporal_rows(path)[paths.FORCE] == summary["control_steps"]
+
+
+def test_a_stalled_telemetry_process_costs_the_run_frames_not_time(tmp_path):
+    """A child that stops reading (here: stopped by SIGSTOP, like a hung viewer) fills its pipe; the
+    run goes on, frames beyond the bounded backlog are dropped and counted, the rest is kept."""
+    params = tiny_params()
+    path = tmp_path / "recording.rrd"
+    recorder = SubprocessConsumer(recorder_for_scrape, params, path, pipe_bytes=4096, max_backlog_bytes=4096)
+    os.kill(recorder.process.pid, signal.SIGSTOP)
+    try:
+        summary = run_scrape(params, telemetry=recorder.sink)
+    finally:
+        os.kill(recorder.process.pid, signal.SIGCONT)
+    assert summary["state"] == "succeeded" and summary["passes_done"] == 2
+    recorder.close()
+    assert recorder.dropped["telemetry"] > 0 and set(recorder.dropped) == {"telemetry"}
+    assert recorder.info["frames_written"] + recorder.dropped["telemetry"] == summary["control_steps"]
+    logged = temporal_rows(path)
+    assert logged[paths.FORCE] == recorder.info["frames_written"]
+    assert logged[paths.STATE_LOG] >= 2  # the state changes were kept: running ... succeeded
 
 
 KILLED_PARENT = textwrap.dedent(

@@ -1,6 +1,6 @@
 """The telemetry of one run as the service starts it: a Rerun recording (file, and the service's
 live viewer when there is one) and a viser view, each hosted in a child process so the run's own
-interpreter only queues messages.
+interpreter only batches messages into pipes (no thread of its own: see subprocess_host).
 
 Configured by the environment the service gives the worker: ``SCRAPELAB_RERUN_GRPC`` (the live
 viewer's gRPC proxy URL), ``SCRAPELAB_VISER_HOST`` and ``SCRAPELAB_VISER_PORT`` (where the 3D view
@@ -19,9 +19,9 @@ from typing import Any
 
 from workflows.scraping.params import ScrapeParams
 from workflows.scraping.protocol import Sink
-from workflows.telemetry.consumer import BackgroundConsumer, fan_out
+from workflows.telemetry.consumer import fan_out
 from workflows.telemetry.rerun_recording import recorder_for_scrape
-from workflows.telemetry.subprocess_host import SubprocessConsumer
+from workflows.telemetry.subprocess_host import SubprocessConsumer, close_all
 from workflows.telemetry.viser_view import view_for_scrape
 
 logger = logging.getLogger(__name__)
@@ -38,23 +38,34 @@ def run_telemetry(params: ScrapeParams, run_dir: Path, name: str, recording_id: 
         options["recording_id"] = recording_id
     # The file gets every frame; the live views a preview of at most LIVE_FRAMES_PER_S, which is
     # all a screen shows and keeps their cost off the run (a simulated run is 15x real time).
-    recording = SubprocessConsumer(recorder_for_scrape, params, run_dir / RECORDING, **options)
-    live: list[BackgroundConsumer] = []
+    # The children start at once and set up side by side (imports, meshes): a job waits for the
+    # slowest, not for the sum.
+    recording = SubprocessConsumer(recorder_for_scrape, params, run_dir / RECORDING, wait=False, **options)
+    live: list[SubprocessConsumer] = []
     grpc_url = os.environ.get("SCRAPELAB_RERUN_GRPC")
     if grpc_url:
-        live.append(SubprocessConsumer(recorder_for_scrape, params, None, grpc_url=grpc_url, **options))
+        live.append(SubprocessConsumer(recorder_for_scrape, params, None, grpc_url=grpc_url, wait=False, **options))
     port = os.environ.get("SCRAPELAB_VISER_PORT")
+    view: SubprocessConsumer | None = None
     if port:
         host = os.environ.get("SCRAPELAB_VISER_HOST", "127.0.0.1")
+        view = SubprocessConsumer(view_for_scrape, params, host=host, port=int(port), wait=False)
+    try:
+        recording.ready()
+        for consumer in live:
+            consumer.ready()
+    except BaseException:
+        close_all([recording, *live, *([view] if view else [])])
+        raise
+    if view is not None:
         try:
-            live.append(SubprocessConsumer(view_for_scrape, params, host=host, port=int(port)))
+            live.append(view.ready())
         except RuntimeError as err:  # a 3D view is a convenience: the run goes on without it
             logger.warning("no viser view: %s", err)
     try:
-        yield fan_out(recording.sink, thinned(fan_out(*(view.sink for view in live)), LIVE_FRAMES_PER_S))
+        yield fan_out(recording.sink, thinned(fan_out(*(consumer.sink for consumer in live)), LIVE_FRAMES_PER_S))
     finally:
-        for consumer in (recording, *live):
-            consumer.close()
+        close_all([recording, *live])
 
 
 def thinned(sink: Sink, frames_per_s: float) -> Sink:

@@ -1,27 +1,43 @@
 """Any consumer of protocol messages, hosted in a child process.
 
-The run's interpreter then only queues messages and, every ``batch_interval_s``, pickles a batch
-down a pipe; encoding the recording or drawing the scene takes none of its time (the interpreter
-lock is per process). The child is started with ``spawn`` (no forked copy of a simulation) and
-builds the consumer itself from a picklable factory, e.g.::
+The run's interpreter then only appends messages to a list and, every ``batch_interval_s`` (and at
+once for any message that is not a telemetry frame: a state change, an event), pickles the batch
+into a non-blocking pipe. There is no thread in the run's process: a second thread there would
+take the interpreter lock from the control loop at every wake-up, which cost the run 5-8 % of its
+control-step rate on this 2-core machine (benchmarks/telemetry_overhead.py). Encoding the
+recording or drawing the scene takes none of the run's time::
 
     recorder = SubprocessConsumer(recorder_for_scrape, params, job_dir / "recording.rrd", grpc_url=url)
     view = SubprocessConsumer(view_for_scrape, params, port=8081)
     view.info["url"]  # where browsers connect
 
-If the parent dies (even by SIGKILL) the child reads the end of the pipe and closes its consumer:
-the recording then even gets its footer.
+The child is a fresh interpreter (``python -c``, not ``multiprocessing``: its ``spawn`` re-imports
+the parent's main module, and a worker's imports torch) that builds the consumer itself from a
+picklable factory and its arguments, sent as the first message of the pipe.
+
+When the child falls behind (or stops: a hung viewer), the pipe fills, what does not fit waits in
+a bounded buffer, and beyond that telemetry frames are dropped and counted, never waited for;
+state changes, events and results are kept. If the parent dies (even by SIGKILL) the child reads
+the end of the pipe and closes its consumer: the recording then even gets its footer.
 """
 
 from __future__ import annotations
 
 import contextlib
+import fcntl
+import io
 import logging
-import multiprocessing
 import os
-from collections.abc import Callable
-from multiprocessing.connection import Connection
-from typing import Any
+import pickle
+import select
+import subprocess
+import sys
+import threading
+import time
+from collections import Counter
+from collections.abc import Callable, Iterator
+from pathlib import Path
+from typing import Any, BinaryIO
 
 from workflows.telemetry.consumer import BackgroundConsumer, Message
 
@@ -29,6 +45,43 @@ logger = logging.getLogger(__name__)
 
 _START_TIMEOUT_S = 60.0
 TELEMETRY_NICENESS = 5
+_HEADER = 8  # bytes of a frame's length (little-endian); a frame is one pickled object
+_END = (0).to_bytes(_HEADER, "little")  # a zero-length frame: the run is over
+_F_SETPIPE_SZ = getattr(fcntl, "F_SETPIPE_SZ", 1031)
+PIPE_BYTES = 1 << 20  # Linux's default upper bound (/proc/sys/fs/pipe-max-size)
+_CHILD = "import sys; from workflows.telemetry.subprocess_host import host; host(int(sys.argv[1]), int(sys.argv[2]))"
+_PACKAGE_ROOT = str(Path(__file__).resolve().parents[2])  # where ``workflows`` can be imported from
+
+
+def _frame(obj: Any) -> bytes:
+    payload = pickle.dumps(obj, protocol=pickle.HIGHEST_PROTOCOL)
+    return len(payload).to_bytes(_HEADER, "little") + payload
+
+
+def _read(stream: BinaryIO | io.RawIOBase, size: int) -> bytes:
+    """``size`` bytes, or fewer if the pipe ends first."""
+    data = b""
+    while len(data) < size:
+        chunk = stream.read(size - len(data))
+        if not chunk:
+            break
+        data += chunk
+    return data
+
+
+def _frames(stream: BinaryIO | io.RawIOBase) -> Iterator[Any]:
+    """The objects written to ``stream``, until an end frame; EOFError if the pipe ends first."""
+    while True:
+        header = _read(stream, _HEADER)
+        if len(header) < _HEADER:  # the writer is gone (killed, or crashed)
+            raise EOFError("the pipe ended")
+        size = int.from_bytes(header, "little")
+        if size == 0:
+            return
+        payload = _read(stream, size)
+        if len(payload) < size:
+            raise EOFError("the pipe ended mid-frame")
+        yield pickle.loads(payload)
 
 
 def _describe(consumer: BackgroundConsumer) -> dict[str, Any]:
@@ -46,42 +99,43 @@ def _describe(consumer: BackgroundConsumer) -> dict[str, Any]:
     return info
 
 
-def _host(
-    conn: Connection, factory: Callable[..., BackgroundConsumer], args: tuple[Any, ...], kwargs: dict[str, Any]
-) -> None:
+def host(data_fd: int, reply_fd: int) -> None:
+    """The child's side: build the consumer the first frame names, feed it every batch that follows."""
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
     # Below the run it watches: where they compete for a core, the robot's control loop goes first.
     with contextlib.suppress(OSError):
         os.nice(TELEMETRY_NICENESS)
-    try:
-        consumer = factory(*args, **kwargs)
-    except Exception as err:
-        conn.send({"error": f"{type(err).__name__}: {err}"})
-        raise
-    conn.send({"info": _describe(consumer)})
-    try:
-        while True:
-            try:
-                batch = conn.recv()
-            except EOFError:  # the parent is gone: finish what came
-                logger.warning("telemetry host: the run's process went away; closing %s", type(consumer).__name__)
-                break
-            if batch is None:
-                break
-            for msg in batch:
-                consumer.sink(msg)
-    finally:
-        consumer.close()
-        with contextlib.suppress(BrokenPipeError, OSError):  # nobody left to tell
-            conn.send({"info": _describe(consumer)})
+    with open(data_fd, "rb", buffering=PIPE_BYTES) as stream, open(reply_fd, "wb", buffering=0) as reply:
+        frames = _frames(stream)
+        try:
+            factory, args, kwargs = next(frames)
+            consumer = factory(*args, **kwargs)
+        except Exception as err:
+            reply.write(_frame({"error": f"{type(err).__name__}: {err}"}))
+            raise
+        reply.write(_frame({"info": _describe(consumer)}))
+        try:
+            for batch in frames:
+                for msg in batch:
+                    consumer.sink(msg)
+        except EOFError:
+            logger.warning("telemetry host: the run's process went away; closing %s", type(consumer).__name__)
+        finally:
+            consumer.close()
+            with contextlib.suppress(BrokenPipeError, OSError):  # nobody left to tell
+                reply.write(_frame({"info": _describe(consumer)}))
 
 
-class SubprocessConsumer(BackgroundConsumer):
+class SubprocessConsumer:
     """A consumer built by ``factory(*args, **kwargs)`` in a child process, fed through ``sink``.
 
     ``info`` describes it (``url`` and ``port`` of a view, ``path`` and ``recording_id`` of a
     recorder); after :meth:`close` it also holds the child's final counts (``frames_written``,
-    ``frames_shown``, ``dropped``).
+    ``frames_shown``, ``dropped``). ``dropped`` counts, by message type, what the run's side
+    dropped because the child was behind by more than ``max_backlog_bytes`` besides the pipe's own
+    buffer (``pipe_bytes``, at most /proc/sys/fs/pipe-max-size); ``busy_s`` is the CPU time
+    :meth:`sink` spent in the run's thread. With ``wait=False`` the constructor returns while the
+    child sets up; :meth:`ready` then waits for it.
     """
 
     def __init__(
@@ -90,44 +144,185 @@ class SubprocessConsumer(BackgroundConsumer):
         /,
         *args: Any,
         batch_interval_s: float = 0.1,
-        max_queue: int = 10_000,
+        max_batch: int = 2_000,
+        max_backlog_bytes: int = 8 << 20,
+        pipe_bytes: int = PIPE_BYTES,
+        wait: bool = True,
         **kwargs: Any,
     ) -> None:
-        super().__init__(
-            name=f"telemetry-pipe-{getattr(factory, '__name__', 'consumer')}",
-            max_queue=max_queue,
-            tick_s=1.0,
-            batch_interval_s=batch_interval_s,
-        )
-        context = multiprocessing.get_context("spawn")
-        self._conn, child = context.Pipe()
-        self.process = context.Process(
-            target=_host, args=(child, factory, args, kwargs), name=self._thread.name, daemon=True
-        )
-        self.process.start()
-        child.close()
-        if not self._conn.poll(_START_TIMEOUT_S):
-            self.process.kill()
-            raise RuntimeError(f"the telemetry process did not start within {_START_TIMEOUT_S:.0f} s")
-        reply = self._conn.recv()
-        if "error" in reply:
-            self.process.join(timeout=5)
-            raise RuntimeError(f"the telemetry process could not build its consumer: {reply['error']}")
-        self.info: dict[str, Any] = reply["info"]
-        self.start()
-
-    def handle(self, batch: list[Message]) -> None:
-        self._conn.send(batch)
-
-    def _finish(self) -> None:
+        self.name = f"telemetry-{getattr(factory, '__name__', 'consumer')}"
+        self.dropped: Counter[str] = Counter()
+        self.busy_s = 0.0
+        self.sent = 0  # messages written to the pipe
+        self.info: dict[str, Any] = {}
+        self._batch: list[Message] = []
+        self._backlog = bytearray(_frame((factory, args, kwargs)))  # written to the pipe as it drains
+        self._batch_interval_s = batch_interval_s
+        self._max_batch = max_batch
+        self._max_backlog = max_backlog_bytes
+        self._next_send = 0.0
+        self._lock = threading.Lock()  # a sink may be shared by threads (training's evaluation)
+        self._closed = False
+        self._ready = False
+        self._child_gone = False
+        data_out, self._fd = os.pipe()
+        reply_fd, reply_in = os.pipe()
+        env = {**os.environ, "PYTHONPATH": os.pathsep.join(filter(None, [_PACKAGE_ROOT, os.environ.get("PYTHONPATH")]))}
         try:
-            self._conn.send(None)
-            if self._conn.poll(60.0):
-                self.info.update(self._conn.recv()["info"])
-        except (BrokenPipeError, EOFError, OSError) as err:
-            logger.warning("telemetry process ended early: %s", err)
-        self.process.join(timeout=30)
-        if self.process.is_alive():
-            logger.warning("telemetry process still running after close; killing it")
+            self.process = subprocess.Popen(
+                [sys.executable, "-c", _CHILD, str(data_out), str(reply_in)],
+                pass_fds=(data_out, reply_in),
+                stdin=subprocess.DEVNULL,
+                env=env,
+            )
+        finally:
+            os.close(data_out)
+            os.close(reply_in)
+        self._reply = open(reply_fd, "rb", buffering=0)  # noqa: SIM115 (open as long as the child)
+        with contextlib.suppress(OSError):  # a larger pipe absorbs the child's pauses
+            fcntl.fcntl(self._fd, _F_SETPIPE_SZ, pipe_bytes)
+        os.write(self._fd, self._backlog)  # the factory and its arguments: a small first frame
+        self._backlog.clear()
+        os.set_blocking(self._fd, False)
+        if wait:
+            self.ready()
+
+    def _reply_within(self, timeout: float) -> dict[str, Any] | None:
+        if not select.select([self._reply], [], [], max(timeout, 0.0))[0]:
+            return None
+        try:
+            return next(_frames(self._reply))
+        except (EOFError, StopIteration):
+            self.process.wait(timeout=5)
+            return {"error": f"it exited with code {self.process.returncode}"}
+
+    def ready(self) -> SubprocessConsumer:
+        """Wait until the child has built its consumer (``info`` is then filled in); raises
+        RuntimeError if it could not. Several consumers start at once when made with ``wait=False``
+        and then waited for: their set-up (imports, meshes) overlaps."""
+        if self._ready:
+            return self
+        reply = self._reply_within(_START_TIMEOUT_S)
+        if reply is None:
+            reply = {"error": f"it did not start within {_START_TIMEOUT_S:.0f} s"}
             self.process.kill()
-        self._conn.close()
+        if "error" in reply:
+            self._closed = True
+            os.close(self._fd)
+            self._reply.close()
+            self.process.wait(timeout=5)
+            raise RuntimeError(f"the telemetry process could not build its consumer: {reply['error']}")
+        self.info = reply["info"]
+        self._ready = True
+        return self
+
+    # -- the run's side ---------------------------------------------------------------------------
+    def sink(self, msg: Message) -> None:
+        """Take one message; returns at once (it is dropped rather than waited for, see above)."""
+        with self._lock:
+            if self._closed:
+                return
+            self._batch.append(msg)
+            if (
+                msg.get("type") != "telemetry"
+                or len(self._batch) >= self._max_batch
+                or time.monotonic() >= self._next_send
+            ):
+                self._send()
+
+    __call__ = sink
+
+    @property
+    def dropped_total(self) -> int:
+        return sum(self.dropped.values())
+
+    def _send(self) -> None:
+        start = time.thread_time()
+        batch, self._batch = self._batch, []
+        self._next_send = time.monotonic() + self._batch_interval_s
+        self._drain()
+        if self._child_gone:
+            self._drop(batch)
+        else:
+            if len(self._backlog) > self._max_backlog:  # the child is behind: keep all but the frames
+                kept = [msg for msg in batch if msg.get("type") != "telemetry"]
+                self._drop([msg for msg in batch if msg.get("type") == "telemetry"])
+                batch = kept
+            if batch:
+                payload = pickle.dumps(batch, protocol=pickle.HIGHEST_PROTOCOL)
+                self._backlog += len(payload).to_bytes(_HEADER, "little")
+                self._backlog += payload
+                self.sent += len(batch)
+                self._drain()
+        self.busy_s += time.thread_time() - start
+
+    def _drain(self) -> None:
+        """Write what the pipe takes now."""
+        while self._backlog and not self._child_gone:
+            try:
+                written = os.write(self._fd, self._backlog)
+            except BlockingIOError:
+                return
+            except OSError as err:  # the child died: the run goes on without it
+                logger.warning("%s: the telemetry process went away (%s); dropping its messages", self.name, err)
+                self._child_gone = True
+                self._backlog.clear()
+                return
+            del self._backlog[:written]
+
+    def _drop(self, batch: list[Message]) -> None:
+        for msg in batch:
+            self.dropped[str(msg.get("type"))] += 1
+
+    # -- closing ----------------------------------------------------------------------------------
+    def close(self, timeout: float = 60.0) -> None:
+        """Write what is left, tell the child the run is over and wait for it to finish (at most
+        ``timeout`` seconds; a child that does not finish by then is killed)."""
+        if not self._ready and not self._closed:
+            with contextlib.suppress(RuntimeError):  # it never started: nothing to finish
+                self.ready()
+        with self._lock:
+            if self._closed:
+                return
+            self._closed = True
+            if self._batch:
+                self._send()
+        deadline = time.monotonic() + timeout
+        self._backlog += _END
+        while self._backlog and not self._child_gone:
+            self._drain()
+            if self._backlog and not select.select([], [self._fd], [], max(deadline - time.monotonic(), 0))[1]:
+                logger.warning("%s: the telemetry process takes no more; stopping it", self.name)
+                break
+        os.close(self._fd)
+        reply = self._reply_within(deadline - time.monotonic())
+        if reply is not None and "info" in reply:
+            self.info.update(reply["info"])
+        try:
+            self.process.wait(timeout=max(deadline - time.monotonic(), 1.0))
+        except subprocess.TimeoutExpired:
+            logger.warning("%s still running after close; killing it", self.name)
+            self.process.kill()
+            self.process.wait(timeout=5)
+        self._reply.close()
+        if self.dropped_total:
+            logger.info("%s dropped %d messages (child behind): %s", self.name, self.dropped_total, self.dropped)
+
+    def __enter__(self) -> SubprocessConsumer:
+        return self
+
+    def __exit__(self, *_exc: object) -> None:
+        self.close()
+
+
+def close_all(consumers: list[SubprocessConsumer], timeout: float = 60.0) -> None:
+    """Close several consumers side by side (each child finishes its file or stops its server in
+    about a second: together that is a second, not one per child)."""
+    closers = [
+        threading.Thread(target=consumer.close, args=(timeout,), name=f"close-{consumer.name}")
+        for consumer in consumers
+    ]
+    for closer in closers:
+        closer.start()
+    for closer in closers:
+        closer.join()
