@@ -4,17 +4,21 @@
 Rerun gRPC server (another process, as the service runs one), and a live viser view; both hosted
 either on threads of the run's process (``thread``) or each in a child process
 (``process``, :class:`workflows.telemetry.subprocess_host.SubprocessConsumer`). The two are
-timed in interleaved rounds in the same process run, in alternating order (this machine is shared
-and noisy: a process busy on the other core alone slows a run by up to a quarter), and the ratio is
-taken per round; the median over rounds is reported, with the quartiles. The rate is the run's own
+timed in the same process run, in rounds of off, on, on, off (this machine is shared and noisy: its
+speed drifts by a quarter within minutes; a drift within a round cancels), and the ratio of the
+means is taken per round; the median over rounds is reported, with the quartiles. The rate is the run's own
 (``control_steps / duration_s`` of its summary): set-up and closing of the telemetry are reported
 apart, as are frames written and dropped (a frame the recorder could not keep up with is dropped,
 never waited for).
 
-    python benchmarks/telemetry_overhead.py --rounds 20 --regions 4 --passes 2 [--hosting thread process job]
+    python benchmarks/telemetry_overhead.py --rounds 8 [--regions 24 --passes 5] [--hosting job process thread]
 
+The default run is the paper's whole procedure (24 regions x 5 passes, about 6,000 control steps).
 ``job`` is what the service's jobs run (workflows/telemetry/job.py): every frame to the file, a
-preview of at most 30 frames a second to the live stream and view.
+preview of at most 30 frames a second to the live stream and view, each in its own child process.
+``process`` sends every frame to the file+stream recorder and to the view, in child processes;
+``thread`` hosts both on threads of the run's own process (for comparison: that costs the run the
+interpreter lock at every wake-up of the threads).
 """
 
 from __future__ import annotations
@@ -70,8 +74,7 @@ def run_as_job(params: ScrapeParams, out: Path, grpc_url: str) -> dict[str, Any]
     os.environ.update(SCRAPELAB_RERUN_GRPC=grpc_url, SCRAPELAB_VISER_PORT=str(free_port()))
     start = time.perf_counter()
     with run_telemetry(params, out, name="benchmark") as sink:
-        setup = time.perf_counter() - start
-        time.sleep(0.5)
+        setup = time.perf_counter() - start  # the run starts at once, as in a job's worker
         summary = run_scrape(params, telemetry=sink)
         start = time.perf_counter()
     return {
@@ -96,7 +99,6 @@ def run_on(params: ScrapeParams, out: Path, grpc_url: str, hosting: str) -> dict
         recorder = recorder_for_scrape(params, out / "recording.rrd", grpc_url=grpc_url)
         view = view_for_scrape(params, port=free_port())
     setup = time.perf_counter() - start
-    time.sleep(0.5)  # a job opens its telemetry before the robot moves: the URDF's meshes are sent by then
     summary = run_scrape(params, telemetry=fan_out(recorder.sink, view.sink))
     start = time.perf_counter()
     recorder.close()
@@ -116,7 +118,7 @@ def run_on(params: ScrapeParams, out: Path, grpc_url: str, hosting: str) -> dict
         "frames_recorded": written,
         "dropped_recorder": dropped,
         "frames_drawn": drawn,
-        "worker_cpu_s": recorder.busy_s + view.busy_s,  # in the run's process
+        "worker_cpu_s": recorder.busy_s + view.busy_s,  # in the run's process (threads, or batching into pipes)
         "rrd_bytes": (out / "recording.rrd").stat().st_size,
     }
 
@@ -144,17 +146,26 @@ def summarise(rows: list[dict[str, Any]]) -> dict[str, Any]:
     }
 
 
+def cpu_steal_s() -> float:
+    """CPU time the hypervisor gave to other guests (the ``steal`` column of /proc/stat): where it
+    grows during a run, the machine was not quiet and the rounds are noisy."""
+    with open("/proc/stat") as stat:
+        fields = stat.readline().split()
+    return int(fields[8]) / os.sysconf("SC_CLK_TCK") if len(fields) > 8 else 0.0
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--rounds", type=int, default=20)
-    parser.add_argument("--regions", type=int, default=4)
-    parser.add_argument("--passes", type=int, default=2)
+    parser.add_argument("--rounds", type=int, default=8)
+    parser.add_argument("--regions", type=int, default=24)
+    parser.add_argument("--passes", type=int, default=5)
     parser.add_argument("--policy", default="scripted", help="'scripted', 'default' (shipped TQC) or a policy path")
-    parser.add_argument("--hosting", nargs="+", choices=["thread", "process", "job"], default=["thread"])
+    parser.add_argument("--hosting", nargs="+", choices=["thread", "process", "job"], default=["job"])
     args = parser.parse_args()
     torch.set_num_threads(1)
     params = ScrapeParams(policy=args.policy, regions=args.regions, passes=args.passes)
     server, grpc_url = start_grpc_server()
+    steal, began = cpu_steal_s(), time.perf_counter()
     rows: dict[str, list[dict[str, Any]]] = {hosting: [] for hosting in args.hosting}
     offs: list[dict[str, Any]] = []
     try:
@@ -162,13 +173,12 @@ def main() -> None:
         with tempfile.TemporaryDirectory() as tmp:
             for i in range(args.rounds):
                 for hosting in args.hosting:
-                    out = Path(tmp) / f"{hosting}{i}"
-                    if i % 2:  # alternate the order: drift of the machine's load cancels
-                        on = run_on(params, out, grpc_url, hosting)
-                        off = run_off(params)
-                    else:
-                        off = run_off(params)
-                        on = run_on(params, out, grpc_url, hosting)
+                    # off, on, on, off: a drift of the machine's speed within the round cancels
+                    before = run_off(params)
+                    ons = [run_on(params, Path(tmp) / f"{hosting}{i}{half}", grpc_url, hosting) for half in "ab"]
+                    after = run_off(params)
+                    off = {**after, "steps_per_s": statistics.mean([before["steps_per_s"], after["steps_per_s"]])}
+                    on = {**ons[-1], "steps_per_s": statistics.mean(o["steps_per_s"] for o in ons)}
                     offs.append(off)
                     rows[hosting].append({"off": off, "on": on, "ratio": on["steps_per_s"] / off["steps_per_s"]})
     finally:
@@ -178,6 +188,7 @@ def main() -> None:
     report: dict[str, Any] = {
         "machine": f"{platform.machine()} Python {platform.python_version()}",
         "cores_allowed": len(os.sched_getaffinity(0)),
+        "cpu_steal_share": round((cpu_steal_s() - steal) / (time.perf_counter() - began) / (os.cpu_count() or 1), 3),
         "policy": args.policy,
         "regions": args.regions,
         "passes": args.passes,
