@@ -142,11 +142,11 @@ KILLED_RUN = textwrap.dedent(
         if msg["type"] == "telemetry":
             last_step = msg["step"]
             if last_step % 50 == 0:
-                print(last_step, recorder.frames_written, flush=True)
+                print(last_step, recorder.frames_flushed, flush=True)
 
     run_scrape(params, telemetry=fan_out(recorder.sink, progress))
     while True:  # on a loaded machine the recorder may lag the run: wait here to be killed
-        print(last_step, recorder.frames_written, flush=True)
+        print(last_step, recorder.frames_flushed, flush=True)
         time.sleep(0.1)
     """
 )
@@ -157,17 +157,17 @@ def test_the_recording_of_a_killed_run_still_opens(tmp_path):
     path = tmp_path / "killed.rrd"
     job = subprocess.Popen([sys.executable, "-c", KILLED_RUN, str(path)], stdout=subprocess.PIPE, text=True)
     assert job.stdout is not None
-    step = written = 0
+    step = flushed = 0
     for line in job.stdout:  # kill it mid-run, once some frames have been written and flushed
-        step, written = map(int, line.split())
-        if written >= 300:
+        step, flushed = map(int, line.split())
+        if flushed >= 300:
             break
     job.send_signal(signal.SIGKILL)
     job.wait(timeout=30)
-    assert job.returncode == -signal.SIGKILL and written >= 300
+    assert job.returncode == -signal.SIGKILL and flushed >= 300
 
     rows = temporal_rows(path)
-    assert 100 <= rows[paths.FORCE] <= step
+    assert flushed <= rows[paths.FORCE] <= step
     assert rows[f"{paths.JOINTS}/panda_joint1"] >= 100
     assert f"{paths.ROBOT}/visual_geometries/panda_link1/visual_0" in static_entities(path)
     printed = subprocess.run(

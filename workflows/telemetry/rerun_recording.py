@@ -94,6 +94,7 @@ class RerunRecorder(BackgroundConsumer):
         self.scene = scene or ScrapeScene.from_params(ScrapeParams())
         self.recording_id = recording_id or uuid.uuid4().hex
         self.frames_written = 0
+        self.frames_flushed = 0  # frames in the file for sure: what a run killed now would keep
         self._name = name
         self._trail: deque[np.ndarray] = deque(maxlen=trail_length)
         self._trail_length = trail_length
@@ -335,7 +336,9 @@ class RerunRecorder(BackgroundConsumer):
     # -- flushing ---------------------------------------------------------------------------------
     def tick(self) -> None:
         if self._file_stream is not None:
+            written = self.frames_written
             self._file_stream.flush(timeout_sec=5.0)
+            self.frames_flushed = written
 
     def _finish(self) -> None:
         # The file first, complete with its footer; a gRPC stream then finishes on its own thread: a
