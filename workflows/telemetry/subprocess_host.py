@@ -181,7 +181,10 @@ class SubprocessConsumer:
         self._reply = open(reply_fd, "rb", buffering=0)  # noqa: SIM115 (open as long as the child)
         with contextlib.suppress(OSError):  # a larger pipe absorbs the child's pauses
             fcntl.fcntl(self._fd, _F_SETPIPE_SZ, pipe_bytes)
-        os.write(self._fd, self._backlog)  # the factory and its arguments: a small first frame
+        first = memoryview(self._backlog)  # the factory and its arguments, written before any batch
+        while first:
+            first = first[os.write(self._fd, first) :]
+        first.release()
         self._backlog.clear()
         os.set_blocking(self._fd, False)
         if wait:
