@@ -153,10 +153,9 @@ class SubprocessConsumer:
         self.name = f"telemetry-{getattr(factory, '__name__', 'consumer')}"
         self.dropped: Counter[str] = Counter()
         self.busy_s = 0.0
-        self.sent = 0  # messages written to the pipe
         self.info: dict[str, Any] = {}
         self._batch: list[Message] = []
-        self._backlog = bytearray(_frame((factory, args, kwargs)))  # written to the pipe as it drains
+        self._backlog = bytearray()  # frames the pipe has not taken yet
         self._batch_interval_s = batch_interval_s
         self._max_batch = max_batch
         self._max_backlog = max_backlog_bytes
@@ -181,11 +180,9 @@ class SubprocessConsumer:
         self._reply = open(reply_fd, "rb", buffering=0)  # noqa: SIM115 (open as long as the child)
         with contextlib.suppress(OSError):  # a larger pipe absorbs the child's pauses
             fcntl.fcntl(self._fd, _F_SETPIPE_SZ, pipe_bytes)
-        first = memoryview(self._backlog)  # the factory and its arguments, written before any batch
-        while first:
+        first = memoryview(_frame((factory, args, kwargs)))  # what to build, before any batch
+        while first:  # a blocking write: the child reads it first thing
             first = first[os.write(self._fd, first) :]
-        first.release()
-        self._backlog.clear()
         os.set_blocking(self._fd, False)
         if wait:
             self.ready()
@@ -252,10 +249,7 @@ class SubprocessConsumer:
                 self._drop([msg for msg in batch if msg.get("type") == "telemetry"])
                 batch = kept
             if batch:
-                payload = pickle.dumps(batch, protocol=pickle.HIGHEST_PROTOCOL)
-                self._backlog += len(payload).to_bytes(_HEADER, "little")
-                self._backlog += payload
-                self.sent += len(batch)
+                self._backlog += _frame(batch)
                 self._drain()
         self.busy_s += time.thread_time() - start
 
