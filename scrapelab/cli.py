@@ -198,12 +198,34 @@ def _compare(args: argparse.Namespace) -> int:
 
 def _serve(args: argparse.Namespace) -> int:
     """Start the service (FastAPI on uvicorn); settings from SCRAPELAB_* variables and these flags."""
-    from server.app import serve
     from server.settings import Settings
 
     overrides = {k: v for k, v in (("host", args.host), ("port", args.port), ("data_dir", args.data_dir)) if v}
-    serve(Settings(**overrides))
+    try:
+        settings = Settings(**overrides)
+    except ValidationError as err:
+        print(f"scrapelab serve: {_settings_refused(err, set(overrides))}", file=sys.stderr)
+        return 2
+    from server.app import serve  # after the settings: a refusal comes at once
+
+    serve(settings)
     return 0
+
+
+def _settings_refused(err: ValidationError, flags: set[str]) -> str:
+    """One paragraph: which setting is wrong and why, never its value (API tokens are secrets)."""
+    problems = []
+    for error in err.errors(include_input=False, include_url=False, include_context=False):
+        message = str(error["msg"]).removeprefix("Value error, ")
+        if error["loc"]:
+            field = str(error["loc"][0])
+            name = f"SCRAPELAB_{field.upper()}" + (f" (--{field.replace('_', '-')})" if field in flags else "")
+            message = f"{name}: {message}"
+        problems.append(message)
+    return (
+        f"the settings are refused: {'; '.join(problems)}. "
+        "Fix the SCRAPELAB_* environment variables (or the flags) and start it again."
+    )
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -9,17 +9,22 @@ from contextlib import asynccontextmanager
 from typing import Any
 
 from fastapi import FastAPI, Request, status
+from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
 from fastapi.staticfiles import StaticFiles
 
 from server import __version__
 from server.api.cache import ResponseCache
+from server.api.errors import BodySizeLimit, request_validation_error
 from server.api.main import api_router
+from server.api.security import SecurityHeaders, redact_access_log
+from server.auth import BrowserSessions
 from server.db import make_engine, make_session_factory, migrate
 from server.jobs.broadcast import Broadcaster
 from server.jobs.executor import Executor, LocalProcessExecutor
+from server.jobs.lock import describe_self, store_lock
 from server.jobs.states import IllegalTransition
-from server.jobs.supervisor import JobNotFound, Supervisor
+from server.jobs.supervisor import JobNotFound, StoreUnavailable, Supervisor
 from server.models import Job
 from server.schemas import JobPublic
 from server.settings import Settings
@@ -47,8 +52,16 @@ def create_app(settings: Settings | None = None, executor: Executor | None = Non
         def snapshot(job: Job) -> dict[str, Any]:
             return JobPublic.of(job, viewers).model_dump(mode="json")
 
+        me = describe_self(settings.port)
         app.state.supervisor = Supervisor(
-            settings, app.state.sessions, executor or LocalProcessExecutor(), app.state.broadcaster, snapshot, viewers
+            settings,
+            app.state.sessions,
+            executor or LocalProcessExecutor(),
+            app.state.broadcaster,
+            snapshot,
+            viewers,
+            lock=store_lock(engine, me),
+            me=me,
         )
         app.state.supervisor.start()
         # What start-up loaded (pydantic models, the workflows' modules) lives as long as the service:
@@ -69,13 +82,24 @@ def create_app(settings: Settings | None = None, executor: Executor | None = Non
         lifespan=lifespan,
     )
     app.state.settings = settings
+    app.state.browser_sessions = BrowserSessions(settings.session_ttl_s)
+    # 413 over 1 MiB (no submission can bloat the store); added first, so its 413 gets the headers too.
+    app.add_middleware(BodySizeLimit)
+    app.add_middleware(SecurityHeaders, viewer_host=LiveViewers(settings).public_host)
+    redact_access_log()  # scripts that still send ?token=
     app.include_router(api_router)
     if (settings.web_dir / "index.html").is_file():  # the dashboard, after the API so it shadows none of it
         app.mount("/", StaticFiles(directory=settings.web_dir, html=True), name="dashboard")
 
+    app.add_exception_handler(RequestValidationError, request_validation_error)  # valid JSON, even for NaN
+
     @app.exception_handler(IllegalTransition)
     async def _conflict(_request: Request, exc: IllegalTransition) -> JSONResponse:
         return JSONResponse({"detail": str(exc)}, status_code=status.HTTP_409_CONFLICT)
+
+    @app.exception_handler(StoreUnavailable)
+    async def _unavailable(_request: Request, exc: StoreUnavailable) -> JSONResponse:
+        return JSONResponse({"detail": str(exc)}, status_code=status.HTTP_503_SERVICE_UNAVAILABLE)
 
     @app.exception_handler(JobNotFound)
     async def _not_found(_request: Request, exc: JobNotFound) -> JSONResponse:

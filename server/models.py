@@ -59,6 +59,15 @@ class Job(Base):
     messages_offset: Mapped[int] = mapped_column(Integer, default=0)
     viser_port: Mapped[int | None] = mapped_column(Integer, nullable=True)  # the live 3D view, while it runs
     updated_at: Mapped[float] = mapped_column(Float, default=0.0)
+    # An operator's reset of a stuck scraper, from its acceptance until the run reports it resumed.
+    reset_requested_at: Mapped[datetime | None] = mapped_column(UTCDateTime(), nullable=True)
+    reset_requested_by: Mapped[str | None] = mapped_column(String(128), nullable=True)
+    # Every UPDATE of a job is a compare-and-set on this counter (SQLAlchemy raises StaleDataError
+    # when another writer changed the row first): a claim, a transition or an operator's action has
+    # exactly one winner, whichever service or request thread tries it.
+    version: Mapped[int] = mapped_column(Integer, nullable=False, default=0, server_default="0")
+
+    __mapper_args__ = {"version_id_col": version}  # noqa: RUF012  (SQLAlchemy's declarative form)
 
 
 class JobEvent(Base):

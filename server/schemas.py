@@ -138,11 +138,17 @@ class JobFile(BaseModel):
 
 
 class Health(BaseModel):
-    status: Literal["ok"]
+    status: Literal["ok", "degraded"] = Field(description="degraded: see problems; the service still answers.")
     version: str
     schema_revision: str
     running_jobs: int
     max_concurrent_jobs: int
+    supervisor: Literal["active", "standby", "stopped"] = Field(
+        description="active: this service launches and follows jobs; standby: another one does (supervisor_holder), "
+        "and this one takes over when it stops."
+    )
+    supervisor_holder: str | None = Field(default=None, description="For a standby: who supervises the store.")
+    problems: list[str] = Field(default_factory=list, description="What is wrong, in words, with what to do.")
 
 
 class Me(BaseModel):

@@ -26,7 +26,8 @@ def is_loopback(host: str) -> bool:
 
 
 class Settings(BaseSettings):
-    model_config = SettingsConfigDict(env_prefix="SCRAPELAB_", extra="ignore")
+    # hide_input_in_errors: a refused setting's error never quotes the environment (API tokens are secrets).
+    model_config = SettingsConfigDict(env_prefix="SCRAPELAB_", extra="ignore", hide_input_in_errors=True)
 
     data_dir: Path = Path("data")
     database_url: str | None = Field(
@@ -52,6 +53,9 @@ class Settings(BaseSettings):
     viser_view: bool = Field(default=True, description="Give each scraping run a live viser 3D view.")
     public_host: str | None = Field(default=None, description="The host name in viewer links (default: host).")
     worker_nice: Annotated[int, Field(ge=0, le=19, description="Workers' niceness: requests before jobs.")] = 10
+    session_ttl_s: Annotated[
+        float, Field(gt=0, le=7 * 86_400, description="How long a browser's sign-in (the read-only cookie) lasts.")
+    ] = 12 * 3600.0
 
     @model_validator(mode="after")
     def _safe(self) -> Self:
@@ -77,10 +81,15 @@ class Settings(BaseSettings):
 
     @cached_property
     def configured_tokens(self) -> list[Token]:
-        text = self.api_tokens
+        tokens = parse_tokens(self.api_tokens, "SCRAPELAB_API_TOKENS")
         if self.api_tokens_file is not None:
-            text += "," + ",".join(self.api_tokens_file.read_text().splitlines())
-        return parse_tokens(text)
+            try:
+                text = self.api_tokens_file.read_text()
+            except (OSError, UnicodeDecodeError) as err:
+                reason = err.strerror if isinstance(err, OSError) else "not a text file"
+                raise ValueError(f"cannot read SCRAPELAB_API_TOKENS_FILE {self.api_tokens_file}: {reason}") from err
+            tokens += parse_tokens(text, f"SCRAPELAB_API_TOKENS_FILE ({self.api_tokens_file})")
+        return tokens
 
     @cached_property
     def tokens(self) -> list[Token]:

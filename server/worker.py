@@ -17,6 +17,7 @@ import sys
 import threading
 import time
 import traceback
+from collections.abc import Callable
 from pathlib import Path
 from types import FrameType
 from typing import Any
@@ -32,7 +33,10 @@ class Stopped(Exception):
     """SIGTERM reached a job with no cooperative stop of its own."""
 
 
-def run_scrape_job(run_dir: Path, params: dict[str, Any], sink: Sink) -> dict[str, Any]:
+Report = Callable[[dict[str, Any]], None]
+
+
+def run_scrape_job(run_dir: Path, params: dict[str, Any], sink: Sink, report: Report) -> dict[str, Any]:
     from workflows.scraping.params import ScrapeParams
     from workflows.scraping.runner import run_scrape
     from workflows.telemetry.job import run_telemetry
@@ -54,11 +58,13 @@ def run_scrape_job(run_dir: Path, params: dict[str, Any], sink: Sink) -> dict[st
     scrape = ScrapeParams.model_validate(params)
     with run_telemetry(scrape, run_dir, name=f"scrape {run_dir.name}", recording_id=run_dir.name) as telemetry:
         summary = run_scrape(scrape, out_dir=run_dir, sink=recording_sink, commands=commands, telemetry=telemetry)
-    compact = {k: v for k, v in summary.items() if k not in ("per_pass", "events", "params")}
-    return {"state": summary["state"], "reason": summary["reason"], "result": compact}
+        compact = {k: v for k, v in summary.items() if k not in ("per_pass", "events", "params")}
+        outcome = {"state": summary["state"], "reason": summary["reason"], "result": compact}
+        report(outcome)  # the run's end is known now; closing its viewers below takes seconds
+    return outcome
 
 
-def run_train_job(run_dir: Path, params: dict[str, Any], sink: Sink) -> dict[str, Any]:
+def run_train_job(run_dir: Path, params: dict[str, Any], sink: Sink, report: Report) -> dict[str, Any]:
     from server.jobs.params import TrainParams
     from workflows.training.experiment import run_experiment
     from workflows.training.supervision import StopFlag
@@ -93,7 +99,7 @@ def _experiment_result(summary: dict[str, Any]) -> dict[str, Any]:
     return {"seeds": summary["seeds"], "table": summary["table"], "exit_codes": summary["exit_codes"]}
 
 
-def run_evaluate_job(run_dir: Path, params: dict[str, Any], sink: Sink) -> dict[str, Any]:
+def run_evaluate_job(run_dir: Path, params: dict[str, Any], sink: Sink, report: Report) -> dict[str, Any]:
     from workflows.training.assessment import EvaluateParams, run_evaluation
 
     def on_sigterm(signum: int, _frame: FrameType | None) -> None:
@@ -197,8 +203,19 @@ def main(argv: list[str]) -> int:
     channel.Heartbeat(run_dir).start()
     sink = channel.MessageWriter(run_dir)
     started = time.time()
+    reported: list[dict[str, Any]] = []
+
+    def report(outcome: dict[str, Any]) -> None:
+        """The job's end, for the service: a result message, then exit.json (its record of truth)."""
+        if reported:
+            return
+        outcome["duration_s"] = round(time.time() - started, 3)
+        sink(message("result", summary=outcome.get("result"), state=outcome["state"], reason=outcome["reason"]))
+        atomic_write_text(run_dir / channel.EXIT, json.dumps(outcome, indent=2, default=str))
+        reported.append(outcome)
+
     try:
-        outcome = RUNNERS[job["kind"]](run_dir, job["params"], sink)
+        outcome = RUNNERS[job["kind"]](run_dir, job["params"], sink, report)
     except Stopped as stop:
         outcome = {"state": "aborted", "reason": f"stopped by {stop}", "result": None}
     except Exception as err:  # the job failed: record why, for the service and the operator
@@ -209,9 +226,7 @@ def main(argv: list[str]) -> int:
             "result": None,
             "traceback": traceback.format_exc(limit=8),
         }
-    outcome["duration_s"] = round(time.time() - started, 3)
-    sink(message("result", summary=outcome.get("result"), state=outcome["state"], reason=outcome["reason"]))
-    atomic_write_text(run_dir / channel.EXIT, json.dumps(outcome, indent=2, default=str))
+    report(outcome)
     sink.close()
     return 0 if outcome["state"] == "succeeded" else 1
 

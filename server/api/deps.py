@@ -11,14 +11,22 @@ from collections.abc import AsyncIterator
 from typing import Annotated
 
 from fastapi import Depends, HTTPException, Query, Request, status
-from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
+from fastapi.security import APIKeyCookie, HTTPAuthorizationCredentials, HTTPBearer
 from sqlalchemy.orm import Session
 
-from server.auth import ANONYMOUS, Principal, Role, authenticate
+from server.auth import ANONYMOUS, BrowserSessions, Principal, Role, authenticate
 from server.jobs.supervisor import Supervisor
 from server.settings import Settings
 
 bearer = HTTPBearer(auto_error=False, description="An API token: `Authorization: Bearer <token>`.")
+SESSION_COOKIE = "scrapelab_session"
+session_cookie = APIKeyCookie(
+    name=SESSION_COOKIE,
+    auto_error=False,
+    description="A browser's sign-in (`POST /api/session`): reads (GET) only, for event streams and links.",
+)
+# Only reads take the cookie: a browser sends it with any request to /api, a forged one too.
+READ_METHODS = frozenset({"GET", "HEAD"})
 
 
 async def get_settings(request: Request) -> Settings:
@@ -41,20 +49,52 @@ SessionDep = Annotated[Session, Depends(get_session)]
 SupervisorDep = Annotated[Supervisor, Depends(get_supervisor)]
 
 
+async def get_browser_sessions(request: Request) -> BrowserSessions:
+    sessions: BrowserSessions = request.app.state.browser_sessions
+    return sessions
+
+
+BrowserSessionsDep = Annotated[BrowserSessions, Depends(get_browser_sessions)]
+
+
 async def get_principal(
+    request: Request,
     settings: SettingsDep,
+    sessions: BrowserSessionsDep,
     credentials: Annotated[HTTPAuthorizationCredentials | None, Depends(bearer)],
-    token: Annotated[str | None, Query(description="The API token, for clients that cannot set headers.")] = None,
+    session_id: Annotated[str | None, Depends(session_cookie)],
+    token: Annotated[
+        str | None,
+        Query(deprecated=True, description="The API token, for old scripts (masked in the log): use the header."),
+    ] = None,
 ) -> Principal | None:
+    """The header's token, else ``?token=``, else (reads only) the browser's session cookie."""
     secret = credentials.credentials if credentials is not None else token
-    if not secret:
-        return ANONYMOUS if settings.public_read else None
-    principal = authenticate(settings.tokens, secret)
-    if principal is None:
-        raise HTTPException(
-            status.HTTP_401_UNAUTHORIZED, "invalid API token: check the token you sent", {"WWW-Authenticate": "Bearer"}
-        )
-    return principal
+    if secret:
+        principal = authenticate(settings.tokens, secret)
+        if principal is None:
+            raise HTTPException(
+                status.HTTP_401_UNAUTHORIZED,
+                "invalid API token: check the token you sent",
+                {"WWW-Authenticate": "Bearer"},
+            )
+        return principal
+    if session_id and request.method in READ_METHODS:
+        principal = sessions.principal(session_id)
+        if principal is None:
+            raise HTTPException(
+                status.HTTP_401_UNAUTHORIZED,
+                "this browser's sign-in has expired: sign in again with your API token",
+                # Forget it, or every read from this browser would fail the same way.
+                {"WWW-Authenticate": "Bearer", "Set-Cookie": expired_session_cookie()},
+            )
+        return principal
+    return ANONYMOUS if settings.public_read else None
+
+
+def expired_session_cookie() -> str:
+    """A ``Set-Cookie`` value that removes the session cookie."""
+    return f"{SESSION_COOKIE}=; Max-Age=0; Path=/api; HttpOnly; SameSite=Strict"
 
 
 PrincipalDep = Annotated[Principal | None, Depends(get_principal)]

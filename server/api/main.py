@@ -1,9 +1,10 @@
 from fastapi import APIRouter
 
-from server.api.routes import health, jobs, training
+from server.api.routes import health, jobs, session, training
 
 api_router = APIRouter(prefix="/api")
 api_router.include_router(health.router)
+api_router.include_router(session.router)
 api_router.include_router(jobs.router)
 api_router.include_router(jobs.stream_router)
 api_router.include_router(training.router)

@@ -9,12 +9,15 @@ They outlive both processes, which is what lets a restarted service re-attach to
 - ``heartbeat``      touched by the worker every second
 - ``exit.json``      the worker's own record of how it ended (state, reason, result)
 - ``worker.log``     the worker's stdout and stderr
+- ``worker.id``      the worker's identity (pid:start time), written by the service as it launches it,
+  so a service that died before recording it still finds the worker
 """
 
 from __future__ import annotations
 
 import json
 import os
+import shutil
 import threading
 import time
 from pathlib import Path
@@ -29,12 +32,20 @@ COMMANDS = "commands.jsonl"
 HEARTBEAT = "heartbeat"
 EXIT = "exit.json"
 LOG = "worker.log"
-INTERNAL_FILES = frozenset({JOB_FILE, COMMANDS, HEARTBEAT, EXIT})
+WORKER_ID = "worker.id"
+INTERNAL_FILES = frozenset({JOB_FILE, COMMANDS, HEARTBEAT, EXIT, WORKER_ID})
 
 
 def write_job_file(run_dir: Path, job_id: str, kind: str, params: dict[str, Any]) -> None:
-    run_dir.mkdir(parents=True, exist_ok=True)
-    atomic_write_text(run_dir / JOB_FILE, json.dumps({"id": job_id, "kind": kind, "params": params}, indent=2))
+    """Write ``job.json`` whole, or raise OSError (a full disk: ENOSPC) leaving no directory it made."""
+    made = not run_dir.exists()
+    try:
+        run_dir.mkdir(parents=True, exist_ok=True)
+        atomic_write_text(run_dir / JOB_FILE, json.dumps({"id": job_id, "kind": kind, "params": params}, indent=2))
+    except OSError:
+        if made:
+            shutil.rmtree(run_dir, ignore_errors=True)
+        raise
 
 
 def read_messages(run_dir: Path, offset: int) -> tuple[list[dict[str, Any]], int]:
@@ -76,6 +87,17 @@ def heartbeat_age(run_dir: Path) -> float | None:
     try:
         return time.time() - (run_dir / HEARTBEAT).stat().st_mtime
     except FileNotFoundError:
+        return None
+
+
+def write_worker_id(run_dir: Path, worker_id: str) -> None:
+    atomic_write_text(run_dir / WORKER_ID, worker_id + "\n")
+
+
+def read_worker_id(run_dir: Path) -> str | None:
+    try:
+        return (run_dir / WORKER_ID).read_text().strip() or None
+    except OSError:
         return None
 
 

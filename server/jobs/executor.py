@@ -136,8 +136,14 @@ class LocalProcessExecutor:
             )
         finally:
             log.close()
-        start = process_start_time(process.pid) or "?"
-        return LocalProcess(process, f"{process.pid}:{start}")
+        handle = LocalProcess(process, f"{process.pid}:{process_start_time(process.pid) or '?'}")
+        try:
+            channel.write_worker_id(run_dir, handle.worker_id)
+        except OSError:  # a worker nobody could find again after a crash must not run at all
+            _kill_group(process.pid, signal.SIGKILL)
+            process.wait()
+            raise
+        return handle
 
     def attach(self, worker_id: str, run_dir: Path) -> WorkerHandle | None:
         pid_text, _, start = worker_id.partition(":")

@@ -16,7 +16,14 @@ from pydantic import BaseModel, Field, model_validator
 
 from workflows.scraping.params import ScrapeParams
 from workflows.training.assessment import EvaluateParams
-from workflows.training.config import CurriculumStage, TrainConfig, load_presets, paper_curriculum, with_preset
+from workflows.training.config import (
+    MAX_STAGES,
+    CurriculumStage,
+    TrainConfig,
+    load_presets,
+    paper_curriculum,
+    with_preset,
+)
 
 
 class JobKind(StrEnum):
@@ -30,11 +37,16 @@ class TrainParams(TrainConfig):
     ``seeds`` for an experiment (one process per seed, aggregated curves)."""
 
     preset: Annotated[
-        str, Field(description="Hyperparameters (hyperparams.yml).", json_schema_extra={"enum": sorted(load_presets())})
+        str,
+        Field(
+            max_length=64,
+            description="Hyperparameters (hyperparams.yml).",
+            json_schema_extra={"enum": sorted(load_presets())},
+        ),
     ] = "cpu"
     # Wider than TrainConfig's on input: "paper" becomes the paper's stages before validation.
     curriculum: Annotated[
-        list[CurriculumStage] | Literal["paper"] | None,
+        Annotated[list[CurriculumStage], Field(max_length=MAX_STAGES)] | Literal["paper"] | None,
         Field(description="Stages, or 'paper': the paper's two (top of the vial to 90 %, then outside) over steps."),
     ] = None  # type: ignore[assignment]
     seeds: Annotated[list[Annotated[int, Field(ge=0, le=2**31 - 1)]] | None, Field(min_length=1, max_length=32)] = None

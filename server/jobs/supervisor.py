@@ -1,9 +1,22 @@
 """The supervisor: one thread of the service that launches queued jobs, follows their workers,
 records what they report, escalates aborts, and marks the dead as failed.
 
-It is the only writer of a running job's record apart from the abort and reset requests, which
-take the same lock. Workers report through their job directory (server/jobs/channel.py); the
-supervisor reads it every ``poll_interval_s``.
+Three rules keep it from losing a job or starting one twice:
+
+- **The store is the truth, and it is written first.** Each job is handled in a transaction of its
+  own; what the supervisor keeps in memory about it (read positions, progress, the worker's handle)
+  changes only once that transaction has committed. A commit that fails (a full disk, a dropped
+  database connection) changes nothing: the next tick, after a backoff, reads the same worker
+  messages and exit record again and finishes what the failed one could not. ``/api/health`` says
+  ``degraded`` with the reason meanwhile.
+- **One job's trouble is its own.** A record that cannot be handled is logged (once, then every
+  minute) and shown in ``/api/health``; the other jobs go on.
+- **One active supervisor per store** (server/jobs/lock.py), and every change of a job row is a
+  compare-and-set (``Job.version``): of two writers, one wins and the other re-reads. A service
+  that cannot take the lock stands by, serving the API, and takes over when the lock comes free.
+
+Requests from the API (abort, reset) are records in the store and files in the job's directory,
+never calls into this thread's memory, so a standby service serves them as well as the active one.
 """
 
 from __future__ import annotations
@@ -13,17 +26,22 @@ import os
 import signal
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass, field
 from datetime import datetime
 from pathlib import Path
 from typing import Any
 
 from sqlalchemy import select
+from sqlalchemy.exc import SQLAlchemyError
 from sqlalchemy.orm import Session, sessionmaker
+from sqlalchemy.orm.exc import StaleDataError
 
 from server.jobs import channel
 from server.jobs.broadcast import ALL_JOBS, Broadcaster
 from server.jobs.executor import Executor, ExitStatus, WorkerHandle
+from server.jobs.lock import StoreLock
 from server.jobs.states import ACTIVE, TERMINAL, IllegalTransition, JobState
 from server.jobs.store import add_event, transition
 from server.models import Job, utcnow
@@ -32,12 +50,62 @@ from server.telemetry import LiveViewers
 
 logger = logging.getLogger("scrapelab.supervisor")
 
-ABORT_ASKED, ABORT_TERM, ABORT_KILL = 1, 2, 3
+ABORT_NONE, ABORT_ASKED, ABORT_TERM, ABORT_KILL = 0, 1, 2, 3
 PROGRESS_WRITE_PERIOD_S = 1.0
+# A reset holds off other operator actions until the run says it resumed, or this long at most.
+RESET_PENDING_S = 10.0
+# A worker that reported its end may take this long to close its viewers, then it is stopped.
+LINGER_S = 30.0
+STANDBY_POLL_S = 1.0
+MAX_BACKOFF_S = 5.0
+ERROR_LOG_PERIOD_S = 60.0
+OPERATOR_TRIES = 8
 
 
 class JobNotFound(KeyError):
     pass
+
+
+class StoreUnavailable(RuntimeError):
+    """The store (or the job's directory) refused a write an operator asked for: HTTP 503."""
+
+
+@dataclass
+class _Drained:
+    """What a read of the worker's messages would change, applied to memory after the commit."""
+
+    messages: list[dict[str, Any]]
+    offset: int
+    progress: dict[str, Any]
+    written: float | None  # when progress was last stored, if this read stores it
+
+
+@dataclass
+class _JobTrouble:
+    message: str
+    since: float
+    logged: float
+
+
+@dataclass
+class _NeverStarted:
+    """The handle of a claimed job whose worker could not be started: it is over at once."""
+
+    worker_id: str = ""
+    reason: str = ""
+
+    def poll(self) -> ExitStatus | None:
+        return ExitStatus(code=None, known=False)
+
+    def send_signal(self, sig: signal.Signals) -> None:
+        return None
+
+
+@dataclass
+class SupervisorHealth:
+    role: str  # "active", "standby" or "stopped"
+    holder: str | None  # for a standby: who supervises the store
+    problems: list[str] = field(default_factory=list)
 
 
 class Supervisor:
@@ -49,6 +117,8 @@ class Supervisor:
         broadcaster: Broadcaster,
         snapshot: Callable[[Job], dict[str, Any]],
         viewers: LiveViewers | None = None,
+        lock: StoreLock | None = None,
+        me: str = "this service",
     ) -> None:
         self.viewers = viewers
         self.settings = settings
@@ -56,11 +126,18 @@ class Supervisor:
         self.executor = executor
         self.broadcaster = broadcaster
         self.snapshot = snapshot
+        self.store_lock = lock
+        self.me = me
+        self._active = False
         self._handles: dict[str, WorkerHandle] = {}
-        self._hung: dict[str, str] = {}
+        self._hung: dict[str, str] = {}  # why we killed a worker, recorded when it has ended
         self._offsets: dict[str, int] = {}  # read positions in messages.jsonl, ahead of the stored ones
         self._progress: dict[str, dict[str, Any]] = {}
         self._written: dict[str, float] = {}
+        self._linger: dict[str, int] = {}  # ended jobs whose worker still runs: signals sent so far
+        self._troubles: dict[str, _JobTrouble] = {}
+        self._store_error: tuple[str, float] | None = None
+        self._failed_ticks = 0
         self._lock = threading.RLock()
         self._wake = threading.Event()
         self._stopping = threading.Event()
@@ -68,7 +145,13 @@ class Supervisor:
 
     # -- life ---------------------------------------------------------------------------------
     def start(self) -> None:
-        self.recover()
+        self._try_to_lead()
+        if not self._active:
+            logger.warning(
+                "%s supervises this store: this service serves the API and stands by, and takes over "
+                "when that one stops",
+                self._holder(),
+            )
         self._thread = threading.Thread(target=self._loop, name="supervisor", daemon=True)
         self._thread.start()
 
@@ -78,107 +161,354 @@ class Supervisor:
         self._wake.set()
         if self._thread is not None:
             self._thread.join(timeout=10)
+        with self._lock:
+            self._active = False
+            if self.store_lock is not None:
+                self.store_lock.release()
 
     def wake(self) -> None:
         self._wake.set()
 
     @property
+    def active(self) -> bool:
+        return self._active
+
+    @property
     def running_jobs(self) -> int:
         return len(self._handles)
 
-    def recover(self) -> None:
-        """Jobs left running by an earlier life of the service: re-attach, or record how they ended."""
-        with self._lock, self.sessions() as session:
-            active = session.scalars(select(Job).where(Job.state.in_([s.value for s in ACTIVE]))).all()
-            for job in active:
-                self._drain(session, job)
-                handle = self.executor.attach(job.worker_id, Path(job.run_dir)) if job.worker_id else None
-                if handle is not None:
-                    self._handles[job.id] = handle
-                    add_event(
-                        session, job, "reattached", f"service restarted: re-attached to worker {handle.worker_id}"
-                    )
-                    logger.info("re-attached job %s (worker %s)", job.id, handle.worker_id)
-                else:
-                    self._drain(session, job, final=True)
-                    self._finish(session, job, ExitStatus(code=None, known=False), after_restart=True)
-            session.commit()
+    def health(self) -> SupervisorHealth:
+        if self._stopping.is_set():
+            return SupervisorHealth("stopped", None, ["the service is stopping"])
+        problems = []
+        if self._store_error is not None:
+            error, since = self._store_error
+            problems.append(
+                f"the job store refuses writes ({error}) for {time.time() - since:.0f} s: job records are "
+                "behind their workers and catch up when it accepts them again"
+            )
+        for job_id, trouble in list(self._troubles.items())[:5]:
+            problems.append(f"job {job_id} cannot be supervised: {trouble.message}")
+        if self._active:
+            return SupervisorHealth("active", None, problems)
+        return SupervisorHealth("standby", self._holder(), problems)
+
+    def _holder(self) -> str:
+        return self.store_lock.holder() if self.store_lock is not None else "another service"
+
+    def _try_to_lead(self) -> None:
+        with self._lock:
+            if self._active or self._stopping.is_set():
+                return
+            try:
+                got = self.store_lock is None or self.store_lock.try_acquire()
+            except (SQLAlchemyError, OSError) as err:
+                self._note_store_error(err)
+                return
+            if got:
+                self._active = True
+                logger.info("%s supervises the job store", self.me)
+                self.recover()
+
+    def _step_down(self) -> None:
+        """The lock is gone (its connection dropped): stop at once, forget every worker, stand by."""
+        with self._lock:
+            logger.error("lost the supervisor lock: standing by; workers keep running for whoever takes over")
+            self._active = False
+            for table in (self._handles, self._hung, self._offsets, self._progress, self._written, self._linger):
+                table.clear()
 
     def _loop(self) -> None:
         while not self._stopping.is_set():
-            try:
-                self.tick()
-            except Exception:  # keep supervising: one bad record must not orphan every job
-                logger.exception("supervisor tick failed")
-            self._wake.wait(self.settings.poll_interval_s)
+            if not self._active:
+                self._try_to_lead()
+                delay = self.settings.poll_interval_s if self._active else STANDBY_POLL_S
+            elif self.store_lock is not None and not self._lock_held():
+                self._step_down()
+                delay = STANDBY_POLL_S
+            else:
+                ok = self.tick()
+                delay = self.settings.poll_interval_s
+                if not ok:  # the store refused a write: try again, less often while it goes on
+                    delay = min(MAX_BACKOFF_S, delay * 2 ** min(self._failed_ticks, 8))
+            self._wake.wait(delay)
             self._wake.clear()
 
-    def tick(self) -> None:
-        with self._lock, self.sessions() as session:
-            changed: list[Job] = []
-            for job_id, handle in list(self._handles.items()):
-                job = session.get(Job, job_id)
-                if job is None:
-                    continue
-                before = job.updated_at
-                self._drain(session, job)
-                status = handle.poll()
-                if status is not None:
-                    self._drain(session, job, final=True)
-                    self._finish(session, job, status)
-                    del self._handles[job_id]
-                else:
-                    self._escalate_abort(session, job, handle)
-                    self._check_heartbeat(session, job, handle)
-                if job.updated_at != before:
-                    changed.append(job)
-            changed += self._launch_queued(session)
+    def _lock_held(self) -> bool:
+        assert self.store_lock is not None
+        try:
+            return self.store_lock.still_held()
+        except Exception:
+            logger.exception("could not check the supervisor lock")
+            return False
+
+    # -- the work -----------------------------------------------------------------------------
+    def recover(self) -> None:
+        """Jobs left running by an earlier life of the service: re-attach, or record how they ended."""
+        with self._lock:
+            with self.sessions() as session:
+                active = session.scalars(select(Job.id).where(Job.state.in_([s.value for s in ACTIVE]))).all()
+            for job_id in active:
+                self._guarded(job_id, self._reattach)
+
+    def tick(self) -> bool:
+        """One round over every job; False when the store refused a write (the next round retries)."""
+        with self._lock:
+            if not self._active:
+                return True
+            ok = True
+            for job_id in list(self._handles):
+                ok = self._guarded(job_id, self._follow) and ok
+            ok = self._launch_queued() and ok
+            if ok:
+                self._failed_ticks = 0
+                self._store_error = None
+            else:
+                self._failed_ticks += 1
+            return ok
+
+    def _guarded(self, job_id: str, step: Callable[[str], None]) -> bool:
+        """Run one job's step in isolation; False only when the store refused its write."""
+        try:
+            step(job_id)
+        except StaleDataError:  # another writer changed the job first: read it again next tick
+            logger.debug("job %s changed under the supervisor; it is read again", job_id)
+        except (SQLAlchemyError, OSError) as err:
+            if isinstance(err, OSError) and not _is_store_error(err):
+                self._note_trouble(job_id, err)
+                return True
+            self._note_store_error(err)
+            return False
+        except Exception as err:  # a bad record: this job's problem, not the others'
+            self._note_trouble(job_id, err)
+        else:
+            self._troubles.pop(job_id, None)
+        return True
+
+    def _note_store_error(self, err: BaseException) -> None:
+        text = _short(err)
+        if self._store_error is None or self._store_error[0] != text:
+            logger.error("the job store refused a write (%s): retrying with backoff", text)
+            self._store_error = (text, time.time() if self._store_error is None else self._store_error[1])
+
+    def _note_trouble(self, job_id: str, err: BaseException) -> None:
+        now, text = time.time(), _short(err)
+        trouble = self._troubles.get(job_id)
+        if trouble is None or trouble.message != text or now - trouble.logged > ERROR_LOG_PERIOD_S:
+            logger.error("job %s: %s", job_id, text, exc_info=err)
+            self._troubles[job_id] = _JobTrouble(text, trouble.since if trouble else now, now)
+
+    @contextmanager
+    def _session(self) -> Iterator[Session]:
+        with self.sessions() as session:
+            try:
+                yield session
+            except BaseException:
+                session.rollback()
+                raise
+
+    def _reattach(self, job_id: str) -> None:
+        with self._session() as session:
+            job = session.get(Job, job_id)
+            if job is None or JobState(job.state) not in ACTIVE:
+                return
+            run_dir = Path(job.run_dir)
+            worker_id = job.worker_id or channel.read_worker_id(run_dir)
+            handle = self.executor.attach(worker_id, run_dir) if worker_id else None
+            if handle is not None:
+                self._handles[job.id] = handle  # followed from now on, even if this commit fails
+                job.worker_id = handle.worker_id
+                add_event(session, job, "reattached", f"{self.me} re-attached to worker {handle.worker_id}")
+                session.commit()
+                logger.info("re-attached job %s (worker %s)", job.id, handle.worker_id)
+                return
+            drained = self._drain(session, job, final=True)
+            self._finish(session, job, ExitStatus(code=None, known=False), channel.read_exit(run_dir), restart=True)
+            self._note_recording(session, job)
             session.commit()
-            for job in changed:
-                self._publish_job(job)
+        self._forget(job_id)
+        self._publish(job, drained.messages)
+
+    def _follow(self, job_id: str) -> None:
+        handle = self._handles[job_id]
+        with self._session() as session:
+            job = session.get(Job, job_id)
+            if job is None:
+                logger.error("job %s vanished from the store: its worker %s is no longer followed", job_id, handle)
+                self._forget(job_id)
+                return
+            before = job.updated_at
+            run_dir = Path(job.run_dir)
+            status = handle.poll()
+            ended = JobState(job.state) in TERMINAL
+            record = None if ended else channel.read_exit(run_dir)
+            final = status is not None or record is not None
+            drained = self._drain(session, job, final=final)
+            if handle.worker_id and job.worker_id != handle.worker_id:  # its first record failed to commit
+                job.worker_id, job.executor = handle.worker_id, self.executor.name
+            if not ended and final:
+                self._finish(session, job, status, record)
+            elif not ended:
+                self._escalate_abort(session, job, handle)
+                self._check_heartbeat(session, job, handle)
+            if status is not None:
+                job.exit_code = status.code
+                if handle.worker_id:
+                    add_event(session, job, "worker_exited", f"worker {handle.worker_id} exited: {status.describe()}")
+                self._note_recording(session, job)
+            elif ended or record is not None:
+                self._stop_lingering(session, job, handle)
+            changed = job.updated_at != before
+            session.commit()
+        self._remember(job_id, drained)
+        if status is not None:
+            self._forget(job_id)
+        self._publish(job if changed else None, drained.messages, job_id)
+
+    def _launch_queued(self) -> bool:
+        free = self.settings.max_concurrent_jobs - len(self._handles)
+        if free <= 0 or self._stopping.is_set():
+            return True
+        try:
+            with self.sessions() as session:
+                query = select(Job.id).where(Job.state == JobState.queued.value).order_by(Job.created_at, Job.id)
+                queued = list(session.scalars(query.limit(free)).all())
+        except SQLAlchemyError as err:
+            self._note_store_error(err)
+            return False
+        ok = True
+        for job_id in queued:
+            ok = self._guarded(job_id, self._launch) and ok
+        return ok
+
+    def _launch(self, job_id: str) -> None:
+        threads = max(1, (os.cpu_count() or 1) // self.settings.max_concurrent_jobs)
+        env = {
+            "SCRAPELAB_TORCH_THREADS": str(threads),
+            "OMP_NUM_THREADS": str(threads),
+            "SCRAPELAB_WORKER_NICE": str(self.settings.worker_nice),
+        }
+        with self._session() as session:
+            job = session.get(Job, job_id)
+            if job is None or job.state != JobState.queued.value:
+                return
+            env.update(self.viewers.worker_env(job) if self.viewers else {})
+            transition(session, job, JobState.running, f"claimed by {self.me}: starting its worker")
+            session.commit()  # the claim: a compare-and-set, so no other writer starts this job too
+            try:
+                handle = self.executor.launch(job.id, Path(job.run_dir), env)
+            except OSError as err:
+                reason = f"the worker could not be started: {err}"
+                self._handles[job.id] = _NeverStarted(reason=reason)
+                self._hung[job.id] = reason
+                logger.error("job %s: %s", job.id, reason)
+                return
+            self._handles[job.id] = handle
+            job.worker_id, job.executor, job.heartbeat_at = handle.worker_id, self.executor.name, utcnow()
+            add_event(session, job, "worker_started", f"worker {handle.worker_id} started")
+            session.commit()
+        self._publish(job, [])
 
     # -- requests from the API ----------------------------------------------------------------
     def abort(self, job_id: str, by: str) -> Job:
-        with self._lock, self.sessions() as session:
-            job = self._get(session, job_id)
+        """Record an abort (one winner), ask the run to stop; the active supervisor escalates."""
+
+        def ask(session: Session, job: Job) -> None:
             state = JobState(job.state)
             if state in TERMINAL:
                 raise IllegalTransition(f"job {job_id} has already ended ({state.value}): nothing to abort")
             if state is JobState.queued:
                 transition(session, job, JobState.aborted, f"aborted by {by} before it started", by=by)
-            elif job.abort_requested_at is None:
-                job.abort_requested_at, job.abort_requested_by = utcnow(), by
-                add_event(session, job, "abort_requested", f"abort requested by {by}", by=by)
-                run_dir = Path(job.run_dir)
+                return
+            if job.abort_requested_at is not None:
+                raise IllegalTransition(
+                    f"job {job_id} is already being aborted (asked by {job.abort_requested_by} "
+                    f"{_seconds_since(job.abort_requested_at):.0f} s ago)"
+                )
+            _refuse_during_reset(job)
+            job.abort_requested_at, job.abort_requested_by = utcnow(), by
+            # A scraping run and training stop cooperatively; an evaluation's stop is SIGTERM, sent by the tick.
+            job.abort_stage = ABORT_ASKED if job.kind in ("scrape", "train") else ABORT_NONE
+            add_event(session, job, "abort_requested", f"abort requested by {by}", by=by)
+
+        job = self._operator_action(job_id, ask)
+        if job.abort_requested_by == by and JobState(job.state) in ACTIVE:
+            run_dir = Path(job.run_dir)
+            try:
                 if job.kind == "scrape":
                     channel.send_command(run_dir, "abort", by)
-                    job.abort_stage = ABORT_ASKED
                 elif job.kind == "train":
                     (run_dir / "STOP").touch()  # the training loop checks it every step
-                    job.abort_stage = ABORT_ASKED
-                else:  # an evaluation's cooperative stop is SIGTERM
-                    self._signal(session, job, signal.SIGTERM)
-                    job.abort_stage = ABORT_TERM
-            session.commit()
-            self._publish_job(job)
-            self.wake()
-            return job
+            except OSError as err:  # the escalation still stops it: SIGTERM after the grace period
+                logger.warning("job %s: the abort could not reach the run (%s): it will be signalled", job_id, err)
+            job = self._settle_if_gone(job)
+        self.wake()
+        return job
 
     def reset(self, job_id: str, by: str) -> Job:
-        with self._lock, self.sessions() as session:
-            job = self._get(session, job_id)
+        """Record a reset (one winner) and deliver it to the stuck run."""
+
+        def ask(session: Session, job: Job) -> None:
             if job.state != JobState.needs_attention.value:
                 raise IllegalTransition(
                     f"job {job_id} is {job.state}: reset is for a scraping run that needs attention "
                     "(a stuck scraper), after the operator freed it"
                 )
             if job.abort_requested_at is not None:
-                raise IllegalTransition(f"job {job_id} is being aborted: it cannot be reset")
-            channel.send_command(Path(job.run_dir), "reset", by)
+                raise IllegalTransition(
+                    f"job {job_id} is being aborted (asked by {job.abort_requested_by}): it cannot be reset"
+                )
+            _refuse_during_reset(job)
+            job.reset_requested_at, job.reset_requested_by = utcnow(), by
             add_event(session, job, "reset_requested", f"{by} freed the scraper and asked to resume", by=by)
-            session.commit()
-            self._publish_job(job)
+
+        job = self._operator_action(job_id, ask)
+        try:
+            channel.send_command(Path(job.run_dir), "reset", by)
+        except OSError as err:
+            why = err.strerror or str(err)
+
+            def withdraw(session: Session, job: Job) -> None:
+                job.reset_requested_at = job.reset_requested_by = None
+                add_event(session, job, "reset_failed", f"the reset could not be delivered to the run: {why}", by=by)
+
+            self._operator_action(job_id, withdraw)
+            raise StoreUnavailable(
+                f"the reset could not be delivered to the run ({why}): the job still needs "
+                "attention; free disk space in the data directory, then reset again"
+            ) from err
+        self.wake()
+        return job
+
+    def _operator_action(self, job_id: str, change: Callable[[Session, Job], None]) -> Job:
+        """Apply ``change`` as a compare-and-set: re-read and re-check while another writer wins."""
+        for _ in range(OPERATOR_TRIES):
+            with self._session() as session:
+                job = self._get(session, job_id)
+                change(session, job)  # raises IllegalTransition when the job's state forbids it
+                try:
+                    session.commit()
+                except StaleDataError:
+                    session.rollback()
+                    continue
+                except SQLAlchemyError as err:
+                    raise StoreUnavailable(
+                        f"the job store refused the change ({_short(err)}): nothing was changed; try again"
+                    ) from err
+            self._publish(job, [])
             return job
+        raise StoreUnavailable(f"job {job_id} kept changing while this request tried to change it: try again")
+
+    def _settle_if_gone(self, job: Job) -> Job:
+        """An abort of a job whose worker has already ended ends the job now, not at the next tick."""
+        if not self._active:
+            return job
+        with self._lock:
+            handle = self._handles.get(job.id)
+            if handle is not None and handle.poll() is not None:
+                self._guarded(job.id, self._follow)
+            with self.sessions() as session:  # as it is now, whichever round ended it
+                return self._get(session, job.id)
 
     # -- internals ----------------------------------------------------------------------------
     def _get(self, session: Session, job_id: str) -> Job:
@@ -187,37 +517,28 @@ class Supervisor:
             raise JobNotFound(job_id)
         return job
 
-    def _publish_job(self, job: Job) -> None:
-        item = {"type": "job", "job": self.snapshot(job)}
-        self.broadcaster.publish(job.id, item)
-        self.broadcaster.publish(ALL_JOBS, item)
+    def _publish(self, job: Job | None, messages: list[dict[str, Any]], job_id: str = "") -> None:
+        """To stream subscribers, after the commit: the worker's messages, then the changed record."""
+        for msg in messages:
+            self.broadcaster.publish(job.id if job is not None else job_id, msg)
+        if job is not None:
+            item = {"type": "job", "job": self.snapshot(job)}
+            self.broadcaster.publish(job.id, item)
+            self.broadcaster.publish(ALL_JOBS, item)
 
-    def _launch_queued(self, session: Session) -> list[Job]:
-        free = self.settings.max_concurrent_jobs - len(self._handles)
-        if free <= 0 or self._stopping.is_set():
-            return []
-        query = select(Job).where(Job.state == JobState.queued.value).order_by(Job.created_at, Job.id).limit(free)
-        threads = max(1, (os.cpu_count() or 1) // self.settings.max_concurrent_jobs)
-        env = {
-            "SCRAPELAB_TORCH_THREADS": str(threads),
-            "OMP_NUM_THREADS": str(threads),
-            "SCRAPELAB_WORKER_NICE": str(self.settings.worker_nice),
-        }
-        launched = list(session.scalars(query).all())
-        for job in launched:
-            job_env = {**env, **(self.viewers.worker_env(job) if self.viewers else {})}
-            try:
-                handle = self.executor.launch(job.id, Path(job.run_dir), job_env)
-            except OSError as err:
-                transition(session, job, JobState.failed, f"the worker could not be started: {err}")
-                continue
-            self._handles[job.id] = handle
-            job.worker_id, job.executor, job.heartbeat_at = handle.worker_id, self.executor.name, utcnow()
-            transition(session, job, JobState.running, f"worker {handle.worker_id} started")
-        return launched
+    def _remember(self, job_id: str, drained: _Drained) -> None:
+        self._offsets[job_id] = drained.offset
+        self._progress[job_id] = drained.progress
+        if drained.written is not None:
+            self._written[job_id] = drained.written
 
-    def _drain(self, session: Session, job: Job, final: bool = False) -> None:
-        """Apply the worker's new messages and pass them on to stream subscribers.
+    def _forget(self, job_id: str) -> None:
+        for table in (self._handles, self._hung, self._offsets, self._progress, self._written, self._linger):
+            table.pop(job_id, None)  # type: ignore[attr-defined]
+        self._troubles.pop(job_id, None)
+
+    def _drain(self, session: Session, job: Job, final: bool = False) -> _Drained:
+        """Apply the worker's new messages to the job's record (not to memory: see ``_remember``).
 
         Events and state changes are written at once (with the read position, so that a restarted
         service applies none twice). Progress and the read position alone are written at most every
@@ -226,8 +547,7 @@ class Supervisor:
         """
         offset = self._offsets.get(job.id, job.messages_offset)
         messages, offset = channel.read_messages(Path(job.run_dir), offset)
-        self._offsets[job.id] = offset
-        progress = self._progress.setdefault(job.id, dict(job.progress or {}))
+        progress = dict(self._progress.get(job.id, job.progress or {}))
         important = final
         for msg in messages:
             kind = msg.get("type")
@@ -240,10 +560,10 @@ class Supervisor:
             elif kind in ("event", "result"):
                 self._apply(session, job, msg)
                 important = True
-            self.broadcaster.publish(job.id, msg)
         now = time.monotonic()
+        written = None
         if important or now - self._written.get(job.id, float("-inf")) >= PROGRESS_WRITE_PERIOD_S:
-            self._written[job.id] = now
+            written = now
             if progress != job.progress:
                 job.progress = dict(progress)
                 job.updated_at = time.time()
@@ -251,9 +571,7 @@ class Supervisor:
                 job.messages_offset = offset
         if important:
             job.updated_at = time.time()
-        if final:
-            for table in (self._offsets, self._progress, self._written):
-                table.pop(job.id, None)
+        return _Drained(messages, offset, progress, written)
 
     def _apply(self, session: Session, job: Job, msg: dict[str, Any]) -> None:
         kind = msg.get("type")
@@ -264,6 +582,7 @@ class Supervisor:
                     transition(session, job, JobState.needs_attention, str(msg.get("reason", "")))
                 elif run_state not in {s.value for s in TERMINAL} and job.state == JobState.needs_attention.value:
                     transition(session, job, JobState.running, f"resumed: {run_state}")
+                    job.reset_requested_at = job.reset_requested_by = None
             except IllegalTransition:
                 pass  # a late message after the job's end changes nothing
         elif kind == "event":
@@ -272,46 +591,74 @@ class Supervisor:
         elif kind == "result" and "state" in msg:
             job.result = msg.get("summary")
 
-    def _finish(self, session: Session, job: Job, status: ExitStatus, after_restart: bool = False) -> None:
+    def _finish(
+        self,
+        session: Session,
+        job: Job,
+        status: ExitStatus | None,
+        record: dict[str, Any] | None,
+        restart: bool = False,
+    ) -> None:
+        """End the job: by the worker's own exit record when it left one, else by how it died."""
         run_dir = Path(job.run_dir)
-        record = channel.read_exit(run_dir)
-        job.exit_code = status.code
+        if status is not None:
+            job.exit_code = status.code
+        died = status.describe() if status is not None else "exit status unknown"
         if record is not None:
             state, reason = JobState(record["state"]), str(record["reason"])
             if record.get("result") is not None:
                 job.result = record["result"]
         elif job.id in self._hung:
-            state, reason = JobState.failed, self._hung.pop(job.id)
+            state, reason = JobState.failed, self._hung[job.id]
         elif job.abort_requested_at is not None:
-            state, reason = JobState.aborted, f"aborted by {job.abort_requested_by} ({status.describe()})"
-        elif after_restart:
+            state, reason = JobState.aborted, f"aborted by {job.abort_requested_by} ({died})"
+        elif restart:
             state = JobState.failed
             reason = "the worker ended while the service was down and left no exit record (killed?)"
         else:
-            state, reason = JobState.failed, f"the worker died ({status.describe()}) without finishing"
+            state, reason = JobState.failed, f"the worker died ({died}) without finishing"
             tail = _log_tail(run_dir / channel.LOG)
             if tail:
                 reason += f"; last output: {tail}"
+        job.reset_requested_at = job.reset_requested_by = None
         transition(session, job, state, reason)
         logger.info("job %s %s: %s", job.id, state.value, reason)
 
-    def _signal(self, session: Session, job: Job, sig: signal.Signals) -> None:
-        handle = self._handles.get(job.id)
-        if handle is not None:
-            handle.send_signal(sig)
-            add_event(session, job, "signal", f"{sig.name} sent to the worker's process group")
+    def _note_recording(self, session: Session, job: Job) -> None:
+        """The worker is gone: a recording it could not close is repaired, or said to be partial."""
+        from server import telemetry  # TEMPORARY until finalize_recording lands
+
+        finalize = getattr(telemetry, "finalize_recording", None)
+        note = finalize(Path(job.run_dir)) if finalize else None
+        if note:
+            add_event(session, job, "recording", note)
+
+    def _signal(self, session: Session, job: Job, handle: WorkerHandle, sig: signal.Signals, why: str = "") -> None:
+        handle.send_signal(sig)
+        add_event(session, job, "signal", f"{sig.name} sent to the worker's process group{why}")
 
     def _escalate_abort(self, session: Session, job: Job, handle: WorkerHandle) -> None:
         if job.abort_requested_at is None or job.abort_stage >= ABORT_KILL:
             return
         waited = _seconds_since(job.abort_requested_at)
         grace, kill = self.settings.abort_grace_s, self.settings.kill_grace_s
-        if job.abort_stage == ABORT_ASKED and waited > grace:
-            self._signal(session, job, signal.SIGTERM)
+        if job.abort_stage == ABORT_NONE or (job.abort_stage == ABORT_ASKED and waited > grace):
+            self._signal(session, job, handle, signal.SIGTERM)
             job.abort_stage = ABORT_TERM
         elif job.abort_stage == ABORT_TERM and waited > grace + kill:
-            self._signal(session, job, signal.SIGKILL)
+            self._signal(session, job, handle, signal.SIGKILL)
             job.abort_stage = ABORT_KILL
+
+    def _stop_lingering(self, session: Session, job: Job, handle: WorkerHandle) -> None:
+        """A worker that reported its end but does not exit (its viewers hang) is stopped after a while."""
+        waited = _seconds_since(job.finished_at) if job.finished_at else 0.0
+        sent = self._linger.get(job.id, 0)
+        if sent == 0 and waited > LINGER_S:
+            self._signal(session, job, handle, signal.SIGTERM, f": it had not exited {LINGER_S:.0f} s after its end")
+            self._linger[job.id] = 1
+        elif sent == 1 and waited > LINGER_S + self.settings.kill_grace_s:
+            self._signal(session, job, handle, signal.SIGKILL, ": it ignored SIGTERM")
+            self._linger[job.id] = 2
 
     def _check_heartbeat(self, session: Session, job: Job, handle: WorkerHandle) -> None:
         age = channel.heartbeat_age(Path(job.run_dir))
@@ -323,7 +670,26 @@ class Supervisor:
                 job.heartbeat_at = datetime.fromtimestamp(beat, tz=utcnow().tzinfo)
         if age > self.settings.heartbeat_timeout_s and job.id not in self._hung:
             self._hung[job.id] = f"the worker stopped responding (no heartbeat for {age:.0f} s): killed"
-            self._signal(session, job, signal.SIGKILL)
+            self._signal(session, job, handle, signal.SIGKILL)
+
+
+def _refuse_during_reset(job: Job) -> None:
+    if job.reset_requested_at is not None and _seconds_since(job.reset_requested_at) < RESET_PENDING_S:
+        raise IllegalTransition(
+            f"job {job.id} is being reset (asked by {job.reset_requested_by} "
+            f"{_seconds_since(job.reset_requested_at):.0f} s ago): wait until the run has resumed"
+        )
+
+
+def _is_store_error(err: OSError) -> bool:
+    import errno
+
+    return err.errno in (errno.ENOSPC, errno.EDQUOT, errno.EROFS, errno.EIO)
+
+
+def _short(err: BaseException, limit: int = 200) -> str:
+    text = str(getattr(err, "orig", None) or err).strip().splitlines()
+    return f"{type(err).__name__}: {text[0][:limit] if text else ''}"
 
 
 def _seconds_since(moment: datetime) -> float:

@@ -81,12 +81,23 @@ def page(browser: Any, service: Service) -> Iterator[Any]:
     """A fresh tab (no token: not signed in) on a laptop-sized window; JavaScript errors fail the test."""
     context = browser.new_context(base_url=service.url, viewport={"width": 1280, "height": 900})
     context.set_default_timeout(15_000)
-    page = context.new_page()
     errors: list[str] = []
+    watch_content_security_policy(context, errors)
+    page = context.new_page()
     page.on("pageerror", lambda err: errors.append(str(err)))
     yield page
     context.close()
     assert not errors, f"JavaScript errors on the page: {errors}"
+
+
+def watch_content_security_policy(context: Any, errors: list[str]) -> None:
+    """Whatever the dashboard's Content-Security-Policy blocks (a script, a style, a viewer's frame)
+    lands in ``errors``: the policy must break nothing the dashboard does."""
+    context.expose_binding("cspViolation", lambda _source, text: errors.append(f"blocked by the CSP: {text}"))
+    context.add_init_script(
+        "if (window === window.top) document.addEventListener('securitypolicyviolation', (e) => window.cspViolation("
+        "`${e.effectiveDirective}: ${e.blockedURI || 'inline'} at ${e.sourceFile}:${e.lineNumber}`));"
+    )
 
 
 def sign_in_as(page: Any, role: str) -> None:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -77,7 +78,11 @@ def test_the_service_refuses_to_listen_beyond_loopback_without_tokens(tmp_path: 
 
 @pytest.mark.parametrize(
     ("tokens", "message"),
-    [("operator", "expected role:token"), ("chief:secret-secret", "expected role:token"), ("viewer:short", "shorter")],
+    [
+        ("operator", "entry 1 has no ':': expected role:token"),
+        ("chief:secret-secret", "entry 1: the role .* is not viewer, operator or admin"),
+        ("viewer:short", "entry 1: the viewer's token is shorter than 8 characters"),
+    ],
 )
 def test_malformed_tokens_are_refused_at_start_up(tmp_path: Path, tokens: str, message: str) -> None:
     with pytest.raises(ValidationError, match=message):
@@ -90,3 +95,65 @@ def test_tokens_can_come_from_a_file(tmp_path: Path) -> None:
     with running_service(Settings(data_dir=tmp_path / "data", api_tokens_file=token_file)) as api:
         me = api.client.get("/api/me", headers={"Authorization": "Bearer file-secret-01"}).json()
         assert me == {"who": "otto", "role": "operator", "can_write": True}
+
+
+SECRET = "Zq7x-Wv3k-Jp9m-Qf2h"  # distinctive: none of its 4-character pieces is in any message
+
+
+def _serve(tmp_path: Path, **env: str) -> subprocess.CompletedProcess[str]:
+    started = time.monotonic()
+    result = subprocess.run(
+        [str(Path(sys.executable).with_name("scrapelab")), "serve"],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        env={"PATH": "/usr/bin:/bin", "SCRAPELAB_DATA_DIR": str(tmp_path / "data"), **env},
+    )
+    assert time.monotonic() - started < 30, "a refused setting must stop the service at once"
+    return result
+
+
+def _assert_no_piece_of(secret: str, result: subprocess.CompletedProcess[str]) -> None:
+    output = result.stdout + result.stderr
+    leaked = [secret[i : i + 4] for i in range(len(secret) - 3) if secret[i : i + 4] in output]
+    assert not leaked, f"{leaked} of the secret in: {output}"
+
+
+@pytest.mark.parametrize(
+    ("tokens", "words"),
+    [
+        (f"admin:ada-secret-0001,opertor:{SECRET}", "SCRAPELAB_API_TOKENS entry 2: role 'opertor' is not viewer"),
+        (f"admin:ada-secret-0001,{SECRET}", "SCRAPELAB_API_TOKENS entry 2 has no ':'"),
+        (f"{SECRET}:operator", "SCRAPELAB_API_TOKENS entry 1: the role (before the first ':') is not viewer"),
+        (f"viewer:{SECRET[:7]}", "SCRAPELAB_API_TOKENS entry 1: the viewer's token is shorter than 8 characters"),
+        (f"operator :{SECRET}", "entry 1: role 'operator ' is not viewer, operator or admin"),  # a stray space
+    ],
+)
+def test_a_bad_token_entry_stops_serve_without_echoing_the_secret(tmp_path: Path, tokens: str, words: str) -> None:
+    result = _serve(tmp_path, SCRAPELAB_API_TOKENS=tokens)
+    assert result.returncode == 2, result.stderr
+    assert words in result.stderr, result.stderr
+    assert result.stderr.count("\n") == 1 and "Traceback" not in result.stderr  # one paragraph
+    _assert_no_piece_of(SECRET if "viewer:" not in tokens else SECRET[:7], result)
+
+
+def test_a_bad_line_of_the_token_file_is_named_by_its_line(tmp_path: Path) -> None:
+    token_file = tmp_path / "tokens"
+    token_file.write_text(f"# the lab's tokens\nviewer:vera-secret-0001:vera\n\nopertor:{SECRET}:otto\n")
+    result = _serve(tmp_path, SCRAPELAB_API_TOKENS_FILE=str(token_file))
+    assert result.returncode == 2, result.stderr
+    assert f"SCRAPELAB_API_TOKENS_FILE ({token_file}) entry 2 (line 4): role 'opertor'" in result.stderr
+    _assert_no_piece_of(SECRET, result)
+    missing = _serve(tmp_path, SCRAPELAB_API_TOKENS_FILE=str(tmp_path / "nowhere"))
+    assert missing.returncode == 2 and "cannot read SCRAPELAB_API_TOKENS_FILE" in missing.stderr, missing.stderr
+    assert "Traceback" not in missing.stderr
+
+
+def test_a_refused_setting_never_shows_the_environment(tmp_path: Path) -> None:
+    """pydantic's own message quotes the input (every setting, the tokens too) unless told not to."""
+    with pytest.raises(ValidationError) as refused:
+        Settings(data_dir=tmp_path, api_tokens=f"opertor:{SECRET}")
+    assert SECRET not in str(refused.value) and "opertor" in str(refused.value)
+    result = _serve(tmp_path, SCRAPELAB_API_TOKENS=f"operator:{SECRET}", SCRAPELAB_PORT="70000")
+    assert result.returncode == 2 and "SCRAPELAB_PORT: Input should be less than or equal to 65535" in result.stderr
+    _assert_no_piece_of(SECRET, result)

@@ -13,7 +13,8 @@ def test_a_scraping_run_goes_from_queued_to_succeeded_and_keeps_its_record(servi
     assert submitted["submitted_by"] == "olive"
     assert submitted["params"]["regions"] == 2 and submitted["params"]["force_limit_n"] == 20.0  # defaults filled in
 
-    job = service.wait(submitted["id"], "succeeded")
+    # succeeded as soon as the run reported it; its worker's exit code once that has closed its viewers
+    job = service.wait(submitted["id"], "succeeded", until=lambda j: j["exit_code"] is not None)
     assert job["exit_reason"] == "all selected regions scraped"
     assert job["exit_code"] == 0
     assert job["result"]["passes_done"] == 2 and job["result"]["powder_recovered"] > 0.05

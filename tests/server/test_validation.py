@@ -2,11 +2,15 @@
 
 from __future__ import annotations
 
+import json
+import time
 from typing import Any
 
 import pytest
 
-from tests.server.conftest import Api, auth
+from server.jobs.params import TrainParams
+from tests.server.conftest import SMALL_SCRAPE, Api, auth
+from workflows.training.assessment import EvaluateParams
 
 
 def _post(api: Api, body: Any) -> Any:
@@ -74,3 +78,141 @@ def test_the_papers_curriculum_is_named_and_expanded_over_the_steps(service: Api
     service.post(job["id"], "abort")
     service.wait(job["id"], "aborted", timeout=60)
     assert service.client.get("/api/curricula/paper", params={"steps": 1}).status_code == 422
+
+
+def _post_raw(api: Api, body: str) -> Any:
+    """A body as written: NaN and Infinity are what Python's json (and JavaScript's JSON.parse) refuse to send."""
+    return api.client.post(
+        "/api/jobs", content=body.encode(), headers={**auth("operator"), "content-type": "application/json"}
+    )
+
+
+def _strict_json(text: str) -> Any:
+    def refuse(constant: str) -> Any:
+        raise AssertionError(f"the response holds {constant}, which is not JSON: {text[:300]}")
+
+    return json.loads(text, parse_constant=refuse)
+
+
+@pytest.mark.parametrize(
+    ("body", "field"),
+    [
+        ('{"kind": "scrape", "params": {"regions": NaN}}', "regions"),
+        ('{"kind": "scrape", "params": {"force_limit_n": Infinity}}', "force_limit_n"),
+        ('{"kind": "scrape", "params": {"total_force_limit_n": -Infinity}}', "total_force_limit_n"),
+        ('{"kind": "scrape", "params": {"vial": {"inner_radius": NaN}}}', "inner_radius"),
+        ('{"kind": "scrape", "params": {"powder": {"contact_threshold": 1e400}}}', "contact_threshold"),
+        ('{"kind": "scrape", "params": {"faults": [{"region": 0, "pass": 0, "after_steps": 1e400}]}}', "after_steps"),
+        ('{"kind": "scrape", "params": {"only_regions": [0, NaN]}}', "only_regions"),
+        ('{"kind": "scrape", "params": NaN}', "params"),
+        ('{"kind": "train", "params": {"hyperparams": {"learning_rate": NaN}}}', "learning_rate"),
+        ('{"kind": "train", "params": {"hyperparams": {"ent_coef": Infinity}}}', "ent_coef"),
+        ('{"kind": "train", "params": {"eval": {"episodes": 1e400}}}', "episodes"),
+        ('{"kind": "train", "params": {"steps": -1e400}}', "steps"),
+        ('{"kind": "train", "params": {"seeds": [0, NaN]}}', "seeds"),
+        ('{"kind": "train", "params": {"env_kwargs": {"vial": {"height": -Infinity}}}}', "env_kwargs.vial.height"),
+        (
+            '{"kind": "train", "params": {"curriculum": [{"name": "a", "max_steps": 10, "promote_at": NaN, '
+            '"start": {"low": [0, 0, 0.05], "high": [0, 0, 0.05]}}]}}',
+            "promote_at",
+        ),
+        ('{"kind": "evaluate", "params": {"episodes": NaN}}', "episodes"),
+        ('{"kind": "evaluate", "params": {"env_kwargs": {"scraper": {"length": Infinity}}}}', "env_kwargs.scraper"),
+        ('{"kind": "evaluate", "params": {"env_kwargs": {"start": {"low": [NaN, 0, 0], "high": [0, 0, 0]}}}}', "start"),
+    ],
+)
+def test_non_finite_numbers_are_422_naming_the_field(service: Api, body: str, field: str) -> None:
+    response = _post_raw(service, body)
+    assert response.status_code == 422, response.text
+    errors = _strict_json(response.text)["detail"]
+    named = [e for e in errors if field in [str(part) for part in e["loc"]] or field in e["msg"]]
+    assert named, errors
+    assert any("finite number" in e["msg"] or e["type"] == "model_type" for e in named), errors
+    assert service.client.get("/api/jobs").json()["count"] == 0  # nothing stored
+
+
+def _count(api: Api) -> int:
+    return int(api.client.get("/api/jobs").json()["count"])
+
+
+def test_a_huge_submission_is_413_before_it_is_parsed(service: Api) -> None:
+    service.submit("scrape", SMALL_SCRAPE)
+    body = json.dumps({"kind": "scrape", "params": {"only_regions": list(range(2_000_000))}})
+    started = time.monotonic()
+    response = service.client.post(
+        "/api/jobs", content=body, headers={**auth("operator"), "content-type": "application/json"}
+    )
+    assert response.status_code == 413, response.text[:300]
+    assert "1024 KiB" in response.json()["detail"]
+    chunked = service.client.post(  # no Content-Length: counted as it arrives
+        "/api/jobs",
+        content=(body[i : i + 65_536].encode() for i in range(0, len(body), 65_536)),
+        headers={**auth("operator"), "content-type": "application/json"},
+    )
+    assert chunked.status_code == 413, chunked.text[:300]
+    assert time.monotonic() - started < 5.0
+    assert _count(service) == 1
+
+
+@pytest.mark.parametrize(
+    ("params", "field", "words"),
+    [
+        ({"only_regions": list(range(150_000))}, "only_regions", "at most 96 items"),  # under 1 MiB
+        ({"only_regions": [0] * 97}, "only_regions", "at most 96 items"),
+        ({"regions": 4, "only_regions": [1, 2, 1]}, "only_regions", "regions [1] are given more than once"),
+        ({"regions": 4, "only_regions": [0, 1, 2, 3, 4]}, "", "region 4 does not exist"),
+        ({"faults": [{"region": 0, "pass": 0}] * 2}, "faults", "more than one fault at (region, pass) [(0, 0)]"),
+        ({"faults": [{"region": 0, "pass": 0}] * 65}, "faults", "at most 64 items"),
+        ({"policy": "job:" + "x" * 5000}, "policy", "at most 4096 characters"),
+    ],
+)
+def test_scrape_lists_are_bounded_and_distinct(service: Api, params: dict[str, Any], field: str, words: str) -> None:
+    started = time.monotonic()
+    response = _post(service, {"kind": "scrape", "params": params})
+    assert response.status_code == 422, response.text[:300]
+    assert len(response.content) < 4096  # the refused input is not echoed back
+    assert time.monotonic() - started < 5.0
+    errors = response.json()["detail"]
+    assert any(words in e["msg"] for e in errors), errors
+    if field:
+        assert any(field in e["loc"] for e in errors), errors
+    assert _count(service) == 0
+
+
+STAGE = {"name": "s", "max_steps": 10, "start": {"low": [0, 0.006, 0.05], "high": [0, 0.006, 0.05]}}
+
+
+@pytest.mark.parametrize(
+    ("kind", "params", "field"),
+    [
+        ("train", {"curriculum": [STAGE] * 17}, "curriculum"),
+        ("train", {"seeds": list(range(33))}, "seeds"),
+        ("train", {"hyperparams": {"net_arch": [64] * 9}}, "net_arch"),
+        ("train", {"env_kwargs": {f"k{i}": {} for i in range(1000)}}, "env_kwargs"),
+        ("train", {"hyperparams": {"learning_starts": 10**12}}, "learning_starts"),
+        ("train", {"checkpoint_every": 10**12}, "checkpoint_every"),
+        ("train", {"device": "cuda:" + "9" * 100}, "device"),
+        ("evaluate", {"env_kwargs": {f"k{i}": {} for i in range(1000)}}, "env_kwargs"),
+        ("evaluate", {"env_id": "x" * 1000}, "env_id"),
+    ],
+)
+def test_every_list_and_mapping_is_bounded(service: Api, kind: str, params: dict[str, Any], field: str) -> None:
+    response = _post(service, {"kind": kind, "params": params})
+    assert response.status_code == 422, response.text[:300]
+    assert len(response.content) < 4096
+    assert any(field in e["loc"] for e in response.json()["detail"]), response.text
+    assert _count(service) == 0
+
+
+def test_a_422_lists_at_most_fifty_errors(service: Api) -> None:
+    params = {f"unknown_{i}": 1 for i in range(500)}  # one error each
+    response = _post(service, {"kind": "scrape", "params": params})
+    assert response.status_code == 422
+    errors = response.json()["detail"]
+    assert len(errors) == 51 and errors[-1]["msg"] == "and 450 more errors: fix these first"
+
+
+def test_env_kwargs_are_kept_as_parsed_not_as_sent() -> None:
+    sent = {"vial": {"inner_radius": "0.0100" + "0" * 10_000}, "goal_height": (0.004, 0.006)}
+    for params in (EvaluateParams(env_kwargs=sent), TrainParams(env_kwargs=sent)):
+        assert params.env_kwargs == {"vial": {"inner_radius": 0.01}, "goal_height": [0.004, 0.006]}

@@ -44,10 +44,22 @@ export async function request(method, path, body, token = getToken()) {
 export const get = (path) => request("GET", path);
 export const post = (path, body) => request("POST", path, body);
 
-/** A stream's URL; EventSource cannot send headers, so the token (if any) rides in the query. */
-export function streamUrl(path) {
-  const token = getToken();
-  return token ? `${path}${path.includes("?") ? "&" : "?"}token=${encodeURIComponent(token)}` : path;
+// EventSource cannot send headers, and a token in a URL ends up in logs and history: the browser
+// signs in once with the token in a header (POST /api/session) and gets an HttpOnly cookie that
+// the service takes for reads only. EventSource sends it again with every reconnection.
+
+/** Sign this browser in for streams (and check the token): resolves to who it is, as /api/me. */
+export function openSession(token = getToken()) {
+  return request("POST", "/api/session", undefined, token);
+}
+
+/** Sign this browser out of streams; never fails (signing out must always work). */
+export async function closeSession() {
+  try {
+    await fetch("/api/session", { method: "DELETE" });
+  } catch {
+    // the service is unreachable: its session expires by itself
+  }
 }
 
 export const TERMINAL = new Set(["succeeded", "failed", "aborted"]);

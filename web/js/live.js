@@ -1,7 +1,7 @@
 // Live data: server-sent event streams that report when they go quiet or drop, and live values
 // that show their age and grey out when stale.
 
-import { streamUrl } from "./api.js";
+import { getToken, openSession } from "./api.js";
 import { h } from "./dom.js";
 
 export const STALE_AFTER_S = 5; // a live value older than this is greyed
@@ -73,23 +73,50 @@ setInterval(() => {
   for (const el of document.querySelectorAll(".live")) tickOne(el, now);
 }, 1000);
 
+const RETRY_MIN_MS = 1000;
+const RETRY_MAX_MS = 30_000;
+
 /**
  * An EventSource with a status that the page shows: connecting, live, quiet (no message for
  * `quietAfterS` while one is expected), lost (the connection dropped; EventSource retries) or ended.
  * handlers: {job: fn(msg), telemetry: fn(msg), ...}; onStatus(status, lastMessageAt).
+ *
+ * The stream is authorised by the browser's session cookie (api.js), which EventSource sends with
+ * every reconnection. When the service refuses a reconnection (its session expired, or the service
+ * restarted and forgot it: a 401), EventSource gives up for good; then the tab signs in again with
+ * its token and opens a new EventSource, backing off while the service keeps refusing.
  */
 export class Stream {
   constructor(path, handlers, { onStatus = () => {}, quietAfterS = 10, expectTraffic = () => true } = {}) {
     this.status = "connecting";
     this.lastAt = null;
     this.onStatus = onStatus;
-    this.source = new EventSource(streamUrl(path));
-    this.source.onopen = () => this.setStatus("live");
-    this.source.onerror = () => {
-      if (this.status !== "ended") this.setStatus("lost");
+    this.path = path;
+    this.handlers = handlers;
+    this.retryMs = RETRY_MIN_MS;
+    this.retryTimer = null;
+    this.closed = false;
+    this.connect();
+    this.watchdog = setInterval(() => {
+      if (this.status === "live" && expectTraffic() && this.lastAt && Date.now() - this.lastAt > quietAfterS * 1000) {
+        this.setStatus("quiet");
+      }
+    }, 1000);
+  }
+
+  connect() {
+    const source = (this.source = new EventSource(this.path));
+    source.onopen = () => {
+      this.retryMs = RETRY_MIN_MS;
+      this.setStatus("live");
     };
-    for (const [name, handler] of Object.entries(handlers)) {
-      this.source.addEventListener(name, (event) => {
+    source.onerror = () => {
+      if (this.status === "ended") return;
+      this.setStatus("lost");
+      if (source.readyState === EventSource.CLOSED) this.reopenLater();
+    };
+    for (const [name, handler] of Object.entries(this.handlers)) {
+      source.addEventListener(name, (event) => {
         let msg;
         try {
           msg = JSON.parse(event.data);
@@ -102,11 +129,17 @@ export class Stream {
         handler(msg);
       });
     }
-    this.watchdog = setInterval(() => {
-      if (this.status === "live" && expectTraffic() && this.lastAt && Date.now() - this.lastAt > quietAfterS * 1000) {
-        this.setStatus("quiet");
-      }
-    }, 1000);
+  }
+
+  reopenLater() {
+    clearTimeout(this.retryTimer);
+    this.retryTimer = setTimeout(async () => {
+      if (this.status === "ended" || this.closed) return;
+      if (getToken()) await openSession().catch(() => {}); // a refused token: session.js notices on reload
+      if (this.status === "ended" || this.closed) return;
+      this.connect();
+    }, this.retryMs);
+    this.retryMs = Math.min(this.retryMs * 2, RETRY_MAX_MS);
   }
 
   setStatus(status) {
@@ -122,7 +155,9 @@ export class Stream {
   }
 
   close() {
+    this.closed = true;
     clearInterval(this.watchdog);
+    clearTimeout(this.retryTimer);
     this.source.close();
   }
 }

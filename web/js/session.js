@@ -1,7 +1,7 @@
 // Who is signed in (GET /api/me), and the sign-in dialog. Pages ask `canWrite()` before
 // enabling any button that changes something; the service checks again on every write.
 
-import { ApiError, get, getToken, request, setToken } from "./api.js";
+import { ApiError, closeSession, get, getToken, openSession, setToken } from "./api.js";
 import { fill, h } from "./dom.js";
 
 let me = { who: "anonymous", role: "viewer", can_write: false };
@@ -21,18 +21,26 @@ function changed() {
   for (const fn of listeners) fn(me);
 }
 
+// The token stays in this tab (sessionStorage) for the Authorization header of every REST call;
+// the browser's session cookie (for event streams, api.js) follows it: opened with the token on
+// every load, closed when a tab starts without one (the tab that signed in was closed).
 export async function loadUser() {
-  try {
-    me = await get("/api/me");
-  } catch (err) {
-    if (err instanceof ApiError && err.status === 401) setToken(""); // a stale token from an old session
-    me = await get("/api/me").catch(() => ({ who: "anonymous", role: "viewer", can_write: false }));
+  if (getToken()) {
+    try {
+      me = await openSession(); // checks the token too
+      changed();
+      return;
+    } catch (err) {
+      if (err instanceof ApiError && err.status === 401) setToken(""); // a stale token from an old session
+    }
   }
+  if (!getToken()) await closeSession();
+  me = await get("/api/me").catch(() => ({ who: "anonymous", role: "viewer", can_write: false }));
   changed();
 }
 
 export async function signIn(token) {
-  const who = await request("GET", "/api/me", undefined, token); // throws on a bad token
+  const who = await openSession(token); // throws on a bad token
   setToken(token);
   me = who;
   changed();

@@ -1,13 +1,21 @@
-"""Parameters of a scraping run, validated before anything moves."""
+"""Parameters of a scraping run, validated before anything moves.
+
+Every number is finite and every list bounded: the service stores what a client sends.
+"""
 
 from __future__ import annotations
 
+from collections import Counter
 from enum import StrEnum
 from typing import Annotated, Literal, Self
 
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
 from workflows.envs.config import PowderSpec, ScraperSpec, TaskSpec, VialSpec
+
+MAX_REGIONS = 96
+MAX_PASSES = 20
+MAX_FAULTS = 64
 
 
 class RegionSelection(StrEnum):
@@ -18,25 +26,25 @@ class RegionSelection(StrEnum):
 class StuckFault(BaseModel):
     """Simulated fault: the scraper jams in the vial during this region and pass (0-based)."""
 
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
 
     kind: Literal["stuck"] = "stuck"
-    region: Annotated[int, Field(ge=0)]
-    pass_index: Annotated[int, Field(ge=0, alias="pass")]
+    region: Annotated[int, Field(ge=0, le=MAX_REGIONS - 1)]
+    pass_index: Annotated[int, Field(ge=0, le=MAX_PASSES - 1, alias="pass")]
     after_steps: Annotated[int, Field(ge=0, le=49, description="Control steps into the pass.")] = 8
 
 
 class ScrapeParams(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True, populate_by_name=True)
+    model_config = ConfigDict(extra="forbid", frozen=True, populate_by_name=True, allow_inf_nan=False)
 
-    policy: Annotated[str, Field(min_length=1, description="'default' (shipped), 'scripted', or a policy path.")] = (
-        "default"
-    )
+    policy: Annotated[
+        str, Field(min_length=1, max_length=4096, description="'default' (shipped), 'scripted', or a policy path.")
+    ] = "default"
     vial: VialSpec = VialSpec()
     scraper: ScraperSpec = ScraperSpec()
     powder: PowderSpec = PowderSpec()
-    regions: Annotated[int, Field(ge=1, le=96, description="Regions of the wall, each 2*pi/regions.")] = 24
-    passes: Annotated[int, Field(ge=1, le=20, description="Passes per region.")] = 5
+    regions: Annotated[int, Field(ge=1, le=MAX_REGIONS, description="Regions of the wall, each 2*pi/regions.")] = 24
+    passes: Annotated[int, Field(ge=1, le=MAX_PASSES, description="Passes per region.")] = 5
     force_limit_n: Annotated[float, Field(gt=0.0, le=200.0, description="|Fz| that cuts a pass, N.")] = 20.0
     total_force_limit_n: Annotated[float | None, Field(gt=0.0, le=500.0, description="|F| that cuts a pass, N.")] = None
     press_force_n: Annotated[
@@ -49,13 +57,35 @@ class ScrapeParams(BaseModel):
     powder_threshold: Annotated[
         float, Field(ge=0.0, le=1.0, description="A region is clean below this fraction of its powder left.")
     ] = 0.02
-    only_regions: list[Annotated[int, Field(ge=0)]] | None = None
+    only_regions: Annotated[
+        list[Annotated[int, Field(ge=0, le=MAX_REGIONS - 1)]] | None,
+        Field(max_length=MAX_REGIONS, description="Scrape only these regions (distinct, each below regions)."),
+    ] = None
     seed: Annotated[int, Field(ge=0, le=2**31 - 1)] = 0
-    faults: list[StuckFault] = Field(default_factory=list)
+    faults: list[StuckFault] = Field(
+        default_factory=list, max_length=MAX_FAULTS, description="Simulated faults, at most one per region and pass."
+    )
     stuck_timeout_s: Annotated[
         float, Field(gt=0.0, le=60.0, description="Simulated seconds a retreat may fail before the run asks for help.")
     ] = 1.0
     topple_angle_deg: Annotated[float, Field(gt=0.0, le=90.0)] = 20.0
+
+    @field_validator("only_regions")
+    @classmethod
+    def _distinct_regions(cls, value: list[int] | None) -> list[int] | None:
+        # Refused rather than merged: a region listed twice is a mistake in what the client meant.
+        repeated = sorted(region for region, count in Counter(value or []).items() if count > 1)
+        if repeated:
+            raise ValueError(f"regions {repeated} are given more than once: list each region once")
+        return value
+
+    @field_validator("faults")
+    @classmethod
+    def _one_fault_per_pass(cls, value: list[StuckFault]) -> list[StuckFault]:
+        twice = sorted(place for place, count in Counter((f.region, f.pass_index) for f in value).items() if count > 1)
+        if twice:
+            raise ValueError(f"more than one fault at (region, pass) {twice}: give at most one each")
+        return value
 
     @model_validator(mode="after")
     def _consistent(self) -> Self:

@@ -10,21 +10,26 @@ from typing import Annotated, Any
 from pydantic import BaseModel, ConfigDict, Field, field_validator
 
 from workflows import ENV_IDS
-from workflows.envs.config import task_spec
+from workflows.envs.config import TaskSpec
 from workflows.training.artifacts import atomic_write_text
+from workflows.training.config import checked_env_kwargs
 
 
 class EvaluateParams(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    """Every number is finite and every field bounded: the service stores what a client sends."""
 
-    policy: Annotated[str, Field(min_length=1, description="'default' (shipped) or the path of a policy.zip.")] = (
-        "default"
-    )
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
+
+    policy: Annotated[
+        str, Field(min_length=1, max_length=4096, description="'default' (shipped) or the path of a policy.zip.")
+    ] = "default"
     episodes: Annotated[int, Field(ge=1, le=1_000)] = 20
     seed: Annotated[int, Field(ge=0, le=2**31 - 1)] = 10_000
-    env_id: str | None = Field(default=None, description="Default: the env the policy was trained on.")
+    env_id: str | None = Field(default=None, max_length=128, description="Default: the env the policy was trained on.")
     env_kwargs: dict[str, Any] = Field(
-        default_factory=dict, description="vial, scraper, powder, ... over the policy's own (merged)."
+        default_factory=dict,
+        max_length=len(TaskSpec.model_fields),
+        description="vial, scraper, powder, ... over the policy's own (merged).",
     )
 
     @field_validator("env_id")
@@ -37,8 +42,7 @@ class EvaluateParams(BaseModel):
     @field_validator("env_kwargs")
     @classmethod
     def _valid_env_kwargs(cls, value: dict[str, Any]) -> dict[str, Any]:
-        task_spec(**value)  # raises with the field's name if a parameter is wrong
-        return value
+        return checked_env_kwargs(value)
 
 
 def policy_path(policy: str) -> Path:

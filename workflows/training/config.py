@@ -3,10 +3,13 @@
 Hyperparameter files follow rl-baselines3-zoo's layout: a YAML mapping from a name (a preset, or an
 env id) to hyperparameters. ``workflows/training/hyperparams.yml`` holds the presets ``paper`` (the
 table in the paper) and ``cpu`` (tuned for a 2-core machine without GPU).
+
+Every number is finite and every list bounded: the service stores what a client sends.
 """
 
 from __future__ import annotations
 
+import math
 from enum import StrEnum
 from pathlib import Path
 from typing import Annotated, Any, Literal, Self
@@ -15,9 +18,11 @@ import yaml
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
 from workflows import ENV_IDS
-from workflows.envs.config import START_INSIDE_TOP, START_OUTSIDE, StartRegion, task_spec
+from workflows.envs.config import START_INSIDE_TOP, START_OUTSIDE, StartRegion, TaskSpec, task_spec
 
 HYPERPARAMS_FILE = Path(__file__).with_name("hyperparams.yml")
+MAX_STEPS = 100_000_000
+MAX_STAGES = 16
 
 
 class Algo(StrEnum):
@@ -26,7 +31,7 @@ class Algo(StrEnum):
 
 
 class _Model(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
 
 
 class Hyperparams(_Model):
@@ -37,9 +42,9 @@ class Hyperparams(_Model):
     batch_size: Annotated[int, Field(ge=1, le=65_536)] = 2048
     gamma: Annotated[float, Field(gt=0.0, le=1.0)] = 0.95
     tau: Annotated[float, Field(gt=0.0, le=1.0)] = 0.05
-    learning_starts: Annotated[int, Field(ge=0)] = 1_000
-    train_freq: Annotated[int, Field(ge=1)] = 1
-    gradient_steps: Annotated[int, Field(ge=-1)] = 1
+    learning_starts: Annotated[int, Field(ge=0, le=MAX_STEPS)] = 1_000
+    train_freq: Annotated[int, Field(ge=1, le=1_000_000)] = 1
+    gradient_steps: Annotated[int, Field(ge=-1, le=10_000)] = 1
     net_arch: Annotated[list[Annotated[int, Field(ge=1, le=4096)]], Field(min_length=1, max_length=8)] = [
         512,
         512,
@@ -48,7 +53,7 @@ class Hyperparams(_Model):
     activation: Literal["relu", "tanh", "elu"] = "relu"
     n_sampled_goal: Annotated[int, Field(ge=0, le=16)] = 4
     goal_selection_strategy: Literal["future", "final", "episode"] = "future"
-    ent_coef: str | float = "auto"
+    ent_coef: Annotated[str, Field(max_length=32)] | float = "auto"
     # TQC only
     n_quantiles: Annotated[int, Field(ge=1, le=100)] = 25
     top_quantiles_to_drop_per_net: Annotated[int, Field(ge=0, le=100)] = 2
@@ -71,14 +76,14 @@ class CurriculumStage(_Model):
 
     name: Annotated[str, Field(min_length=1, max_length=64)]
     start: StartRegion
-    max_steps: Annotated[int, Field(ge=1, description="Step budget of the stage.")]
+    max_steps: Annotated[int, Field(ge=1, le=MAX_STEPS, description="Step budget of the stage.")]
     promote_at: Annotated[
         float | None, Field(ge=0.0, le=1.0, description="Evaluation success that ends the stage early.")
     ] = None
 
 
 class EvalConfig(_Model):
-    every: Annotated[int, Field(ge=1, description="Evaluate every this many environment steps.")] = 2_000
+    every: Annotated[int, Field(ge=1, le=MAX_STEPS, description="Evaluate every this many environment steps.")] = 2_000
     episodes: Annotated[int, Field(ge=1, le=1_000, description="Episodes per evaluation.")] = 20
 
 
@@ -86,16 +91,20 @@ class TrainConfig(_Model):
     """One training run. Without ``curriculum`` it is a single stage of ``steps`` on the env's own start."""
 
     algo: Algo = Algo.tqc
-    env_id: Annotated[str, Field(json_schema_extra={"enum": list(ENV_IDS)})] = "scrapelab/PandaScrape-v0"
-    env_kwargs: dict[str, Any] = Field(default_factory=dict, description="vial, scraper, powder, reward, ...")
-    preset: str = "cpu"
+    env_id: Annotated[str, Field(max_length=128, json_schema_extra={"enum": list(ENV_IDS)})] = (
+        "scrapelab/PandaScrape-v0"
+    )
+    env_kwargs: dict[str, Any] = Field(
+        default_factory=dict, max_length=len(TaskSpec.model_fields), description="vial, scraper, powder, reward, ..."
+    )
+    preset: Annotated[str, Field(max_length=64)] = "cpu"
     hyperparams: Hyperparams = Field(default_factory=Hyperparams)
-    steps: Annotated[int, Field(ge=1, le=100_000_000)] = 50_000
-    curriculum: list[CurriculumStage] | None = None
+    steps: Annotated[int, Field(ge=1, le=MAX_STEPS)] = 50_000
+    curriculum: Annotated[list[CurriculumStage] | None, Field(max_length=MAX_STAGES)] = None
     eval: EvalConfig = Field(default_factory=EvalConfig)
     seed: Annotated[int, Field(ge=0, le=2**31 - 1)] = 0
-    device: str = "auto"
-    checkpoint_every: Annotated[int, Field(ge=1)] = 5_000
+    device: Annotated[str, Field(max_length=32)] = "auto"
+    checkpoint_every: Annotated[int, Field(ge=1, le=MAX_STEPS)] = 5_000
 
     @field_validator("env_id")
     @classmethod
@@ -109,8 +118,7 @@ class TrainConfig(_Model):
     def _valid_env_kwargs(cls, value: dict[str, Any]) -> dict[str, Any]:
         if "start" in value:
             raise ValueError("set the start region through the curriculum stages, not env_kwargs.start")
-        task_spec(**value)  # raises with the field's name if a parameter is wrong
-        return value
+        return checked_env_kwargs(value)
 
     @field_validator("device")
     @classmethod
@@ -129,6 +137,35 @@ class TrainConfig(_Model):
     @property
     def total_steps(self) -> int:
         return sum(stage.max_steps for stage in self.stages())
+
+
+def checked_env_kwargs(value: dict[str, Any]) -> dict[str, Any]:
+    """``env_kwargs`` validated as a TaskSpec, as the fields given (numbers parsed): what is kept is
+    what the environment will be built with, never the client's own text of it.
+
+    Raises ValueError naming the field: a non-finite number, or what TaskSpec refuses.
+    """
+    where = _non_finite(value, "env_kwargs")
+    if where is not None:
+        raise ValueError(f"{where}: Input should be a finite number")
+    return task_spec(**value).model_dump(mode="json", exclude_unset=True)
+
+
+def _non_finite(value: Any, path: str) -> str | None:
+    """The path of the first NaN or infinity in ``value`` (dicts, lists, tuples), or None."""
+    if isinstance(value, float) and not math.isfinite(value):
+        return path
+    if isinstance(value, dict):
+        items: Any = value.items()
+    elif isinstance(value, list | tuple):
+        items = enumerate(value)
+    else:
+        return None
+    for key, item in items:
+        found = _non_finite(item, f"{path}.{key}")
+        if found is not None:
+            return found
+    return None
 
 
 def paper_curriculum(steps: int, promote_at: float = 0.9) -> list[CurriculumStage]:

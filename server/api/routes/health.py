@@ -12,13 +12,17 @@ router = APIRouter(tags=["service"])
 
 @router.get("/health")
 async def health(request: Request, settings: SettingsDep, supervisor: SupervisorDep) -> Health:
-    """Is the service up, at which schema revision, how busy."""
+    """Is the service up and supervising, at which schema revision, how busy, what is wrong."""
+    state = supervisor.health()
     return Health(
-        status="ok",
+        status="degraded" if state.problems else "ok",
         version=__version__,
         schema_revision=request.app.state.schema_revision,
         running_jobs=supervisor.running_jobs,
         max_concurrent_jobs=settings.max_concurrent_jobs,
+        supervisor=state.role,  # type: ignore[arg-type]
+        supervisor_holder=state.holder,
+        problems=state.problems,
     )
 
 

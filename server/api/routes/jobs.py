@@ -1,7 +1,10 @@
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import json
+import logging
+import shutil
 from collections.abc import AsyncIterator
 from datetime import UTC, datetime
 from pathlib import Path
@@ -11,8 +14,10 @@ from fastapi import APIRouter, Depends, HTTPException, Query, Request, status
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import FileResponse, RedirectResponse, Response
 from fastapi.sse import EventSourceResponse, ServerSentEvent
+from sqlalchemy.exc import OperationalError, SQLAlchemyError
 
 from server.api.deps import OperatorDep, SessionDep, SettingsDep, SupervisorDep, ViewerDep
+from server.api.errors import SUBMIT_ERRORS, storage_error
 from server.api.responses import AUTH, CONFLICT, NOT_FOUND
 from server.jobs import channel
 from server.jobs.broadcast import ALL_JOBS
@@ -25,6 +30,7 @@ from server.schemas import JobCreate, JobEventPublic, JobFile, JobPublic, JobsPu
 from server.telemetry import RECORDING
 
 router = APIRouter(prefix="/jobs", tags=["jobs"], responses=AUTH)
+logger = logging.getLogger("scrapelab.server")
 
 
 def get_job(session: SessionDep, job_id: str) -> Job:
@@ -34,7 +40,7 @@ def get_job(session: SessionDep, job_id: str) -> Job:
     return job
 
 
-@router.post("", status_code=status.HTTP_201_CREATED)
+@router.post("", status_code=status.HTTP_201_CREATED, responses=SUBMIT_ERRORS)
 def submit_job(
     request: Request,
     body: JobCreate,
@@ -63,9 +69,20 @@ def submit_job(
         raise RequestValidationError(
             [{"loc": ["body", "params", err.field], "msg": str(err), "type": "value_error"}]
         ) from err
-    job = create_job(session, kind.value, public, who.who, settings.jobs_dir.resolve())
-    channel.write_job_file(Path(job.run_dir), job.id, job.kind, worker)
-    session.commit()
+    run_dir = None
+    try:  # the job whole (its row, its events, its job.json) or nothing of it
+        job = create_job(session, kind.value, public, who.who, settings.jobs_dir.resolve())
+        run_dir = Path(job.run_dir)
+        channel.write_job_file(run_dir, job.id, job.kind, worker)
+        session.commit()
+    except (OSError, OperationalError) as err:
+        with contextlib.suppress(SQLAlchemyError):
+            session.rollback()
+        if run_dir is not None:
+            shutil.rmtree(run_dir, ignore_errors=True)
+        refusal = storage_error(err, str(settings.data_dir.resolve()))
+        logger.warning("a %s job was not submitted (%d): %s", kind.value, refusal.status_code, err)
+        raise refusal from err
     supervisor.wake()
     return JobPublic.of(job, request.app.state.viewers)
 
