@@ -15,6 +15,7 @@ from fastapi.staticfiles import StaticFiles
 
 from server import __version__
 from server.api.cache import ResponseCache
+from server.api.docs import add_docs
 from server.api.errors import BodySizeLimit, request_validation_error
 from server.api.main import api_router
 from server.api.security import SecurityHeaders, redact_access_log
@@ -80,6 +81,8 @@ def create_app(settings: Settings | None = None, executor: Executor | None = Non
         version=__version__,
         summary="Launch, supervise and record training jobs and scraping runs of a vial-scraping robot.",
         lifespan=lifespan,
+        docs_url=None,  # add_docs serves /docs and /redoc with their files: FastAPI's load them from a CDN
+        redoc_url=None,
     )
     app.state.settings = settings
     app.state.browser_sessions = BrowserSessions(settings.session_ttl_s)
@@ -88,6 +91,7 @@ def create_app(settings: Settings | None = None, executor: Executor | None = Non
     app.add_middleware(SecurityHeaders, viewer_host=LiveViewers(settings).public_host)
     redact_access_log()  # scripts that still send ?token=
     app.include_router(api_router)
+    add_docs(app)
     if (settings.web_dir / "index.html").is_file():  # the dashboard, after the API so it shadows none of it
         app.mount("/", StaticFiles(directory=settings.web_dir, html=True), name="dashboard")
 

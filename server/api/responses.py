@@ -14,3 +14,6 @@ AUTH: Responses = {
 }
 NOT_FOUND: Responses = {404: {"model": Problem, "description": "No such job (or file)."}}
 CONFLICT: Responses = {409: {"model": Problem, "description": "The job's state does not allow this."}}
+UNAVAILABLE: Responses = {
+    503: {"model": Problem, "description": "The job store refused the change (nothing was changed): try again."}
+}

@@ -244,8 +244,8 @@ def test_two_services_on_one_store_run_every_job_exactly_once(tmp_path: Path) ->
             assert len(results) == 1, job_id  # one worker wrote it
         for service in (first, second):
             log = service.output()
-            assert "Traceback" not in log and "IllegalTransition" not in log, log[-3000:]
-            assert "scrapelab.supervisor" not in log or " ERROR " not in log
+            errors = [line for line in log.splitlines() if line.startswith("ERROR") or "Traceback" in line]
+            assert not errors and "IllegalTransition" not in log, log[-3000:]
     finally:
         for service in (first, second):
             if service is not None:

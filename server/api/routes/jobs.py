@@ -18,7 +18,7 @@ from sqlalchemy.exc import OperationalError, SQLAlchemyError
 
 from server.api.deps import OperatorDep, SessionDep, SettingsDep, SupervisorDep, ViewerDep
 from server.api.errors import SUBMIT_ERRORS, storage_error
-from server.api.responses import AUTH, CONFLICT, NOT_FOUND
+from server.api.responses import AUTH, CONFLICT, NOT_FOUND, UNAVAILABLE
 from server.jobs import channel
 from server.jobs.broadcast import ALL_JOBS
 from server.jobs.metrics import job_metrics
@@ -124,7 +124,7 @@ async def read_job(request: Request, session: SessionDep, _: ViewerDep, job_id: 
     return Response(body, media_type="application/json")
 
 
-@router.post("/{job_id}/abort", responses={**NOT_FOUND, **CONFLICT})
+@router.post("/{job_id}/abort", responses={**NOT_FOUND, **CONFLICT, **UNAVAILABLE})
 def abort_job(
     request: Request, session: SessionDep, supervisor: SupervisorDep, who: OperatorDep, job_id: str
 ) -> JobPublic:
@@ -133,7 +133,7 @@ def abort_job(
     return JobPublic.of(supervisor.abort(job_id, who.who), request.app.state.viewers)
 
 
-@router.post("/{job_id}/reset", responses={**NOT_FOUND, **CONFLICT})
+@router.post("/{job_id}/reset", responses={**NOT_FOUND, **CONFLICT, **UNAVAILABLE})
 def reset_job(
     request: Request, session: SessionDep, supervisor: SupervisorDep, who: OperatorDep, job_id: str
 ) -> JobPublic:

@@ -1,0 +1,295 @@
+"""Soak test of the service: random submits, aborts, resets, worker kills and service restarts.
+
+    .venv/bin/python benchmarks/soak.py --minutes 30 --seed 0
+
+Runs ``scrapelab serve`` (its own data directory, the Rerun viewer on its own ports) and, for the
+given time, does what operators and bad luck do, drawn from a seeded random generator: submit
+scraping runs (some with a stuck scraper), evaluations and short trainings; abort; reset stuck runs;
+SIGKILL workers; restart the service, gracefully or with SIGKILL. Then it stops the chaos, lets
+every job end (resetting or aborting what waits for an operator), stops the service and checks:
+
+- every job ended, exactly once (one terminal state event), and was launched at most once;
+- no process is left over: no worker, replay or Rerun process of this soak's directory or ports;
+- the service's memory stays flat: resident size at the end of each life against its size a few
+  minutes in (the first minutes load torch-free modules, caches and pools);
+- the logs hold no supervisor error and no traceback.
+
+It prints one JSON object (and writes it to --out); the exit code is 1 when a check failed.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import random
+import signal
+import socket
+import subprocess
+import sys
+import tempfile
+import time
+from collections import Counter
+from pathlib import Path
+from typing import Any
+
+import httpx
+
+TOKEN = "soak-operator-secret"
+TERMINAL = {"succeeded", "failed", "aborted"}
+JOBS: list[tuple[float, str, dict[str, Any]]] = [  # (weight, kind, params)
+    (4, "scrape", {"policy": "scripted", "regions": 2, "passes": 1}),
+    (2, "scrape", {"policy": "scripted", "regions": 2, "passes": 1, "faults": [{"region": 0, "pass": 0}]}),
+    (1, "scrape", {"policy": "default", "regions": 3, "passes": 2}),
+    (1, "evaluate", {"policy": "default", "episodes": 2}),
+    (1, "train", {"algo": "sac", "preset": "cpu", "steps": 400, "eval": {"every": 200, "episodes": 1}}),
+]
+ACTIONS = {"submit": 5, "abort": 1.5, "reset": 2, "kill_worker": 1, "restart": 0.4, "crash": 0.4, "wait": 3}
+
+
+def free_port() -> int:
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        return int(sock.getsockname()[1])
+
+
+def rss_kib(pid: int) -> int | None:
+    try:
+        for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+            if line.startswith("VmRSS:"):
+                return int(line.split()[1])
+    except OSError:
+        return None
+    return None
+
+
+class Service:
+    def __init__(self, data_dir: Path, database_url: str | None) -> None:
+        self.data_dir = data_dir
+        self.port, self.grpc_port, self.web_port = free_port(), free_port(), free_port()
+        self.env = {
+            **os.environ,
+            "SCRAPELAB_DATA_DIR": str(data_dir),
+            "SCRAPELAB_PORT": str(self.port),
+            "SCRAPELAB_API_TOKENS": f"operator:{TOKEN}:soak",
+            "SCRAPELAB_MAX_CONCURRENT_JOBS": "2",
+            "SCRAPELAB_ABORT_GRACE_S": "5",
+            "SCRAPELAB_KILL_GRACE_S": "3",
+            "SCRAPELAB_HEARTBEAT_TIMEOUT_S": "30",
+            "SCRAPELAB_RERUN_GRPC_PORT": str(self.grpc_port),
+            "SCRAPELAB_RERUN_WEB_PORT": str(self.web_port),
+            "SCRAPELAB_VISER_VIEW": "false",
+            **({"SCRAPELAB_DATABASE_URL": database_url} if database_url else {}),
+        }
+        self.url = f"http://127.0.0.1:{self.port}"
+        self.process: subprocess.Popen[bytes] | None = None
+        self.lives: list[dict[str, Any]] = []
+
+    def start(self) -> None:
+        scrapelab = Path(sys.executable).with_name("scrapelab")
+        with open(self.data_dir.parent / "service.log", "ab") as log:
+            self.process = subprocess.Popen(
+                [str(scrapelab), "serve"], env=self.env, stdout=log, stderr=subprocess.STDOUT, start_new_session=True
+            )
+        deadline = time.monotonic() + 90
+        while time.monotonic() < deadline:
+            try:
+                if httpx.get(f"{self.url}/api/health", timeout=2).status_code == 200:
+                    self.lives.append({"pid": self.process.pid, "started": time.monotonic(), "rss": []})
+                    return
+            except httpx.HTTPError:
+                pass
+            time.sleep(0.2)
+        raise RuntimeError("the service did not start: see service.log")
+
+    def stop(self, crash: bool = False) -> None:
+        assert self.process is not None
+        if crash:
+            self.process.kill()
+        else:
+            self.process.send_signal(signal.SIGTERM)
+        try:
+            self.process.wait(timeout=60)
+        except subprocess.TimeoutExpired:
+            self.process.kill()
+            self.process.wait()
+
+    def sample_memory(self) -> None:
+        if self.process is not None and self.lives:
+            life = self.lives[-1]
+            rss = rss_kib(self.process.pid)
+            if rss is not None:
+                life["rss"].append((round(time.monotonic() - life["started"], 1), rss))
+
+
+def request(client: httpx.Client, method: str, path: str, **kwargs: Any) -> httpx.Response | None:
+    try:
+        return client.request(method, path, headers={"Authorization": f"Bearer {TOKEN}"}, timeout=30, **kwargs)
+    except httpx.HTTPError:
+        return None
+
+
+def all_jobs(client: httpx.Client) -> list[dict[str, Any]]:
+    jobs: list[dict[str, Any]] = []
+    while True:
+        response = request(client, "GET", "/api/jobs", params={"limit": 1000, "offset": len(jobs)})
+        if response is None or response.status_code != 200:
+            raise RuntimeError(f"could not list jobs: {response and response.text}")
+        page = response.json()
+        jobs += page["items"]
+        if len(jobs) >= page["count"] or not page["items"]:
+            return jobs
+
+
+def worker_pid(data_dir: Path, job_id: str) -> int | None:
+    try:
+        pid, _, start = (data_dir / "jobs" / job_id / "worker.id").read_text().strip().partition(":")
+        stat = Path(f"/proc/{pid}/stat").read_text()
+    except OSError:
+        return None
+    fields = stat[stat.rindex(")") + 2 :].split()
+    return int(pid) if fields[0] != "Z" and fields[19] == start else None
+
+
+def leftovers(root: Path, ports: list[int]) -> list[str]:
+    """Processes whose command line names this soak's directory or one of its ports."""
+    found = []
+    marks = [str(root), *(f"--port {p}" for p in ports), *(f"--web-viewer-port {p}" for p in ports)]
+    for entry in Path("/proc").iterdir():
+        if not entry.name.isdigit() or int(entry.name) == os.getpid():
+            continue
+        try:
+            cmdline = (entry / "cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace")
+        except OSError:
+            continue
+        if any(mark in cmdline for mark in marks):
+            found.append(f"{entry.name}: {cmdline[:160]}")
+    return found
+
+
+def main(argv: list[str]) -> int:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--minutes", type=float, default=30.0)
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--database-url", default=None, help="default: SQLite in the soak's data directory")
+    parser.add_argument("--max-unfinished", type=int, default=6, help="submit only while fewer jobs are unfinished")
+    parser.add_argument("--out", type=Path, default=None)
+    args = parser.parse_args(argv)
+    rng = random.Random(args.seed)
+    root = Path(tempfile.mkdtemp(prefix="scrapelab-soak-"))
+    service = Service(root / "data", args.database_url)
+    service.start()
+    client = httpx.Client(base_url=service.url)
+    done: Counter[str] = Counter()
+    deadline = time.monotonic() + args.minutes * 60
+    next_sample = 0.0
+    try:
+        while time.monotonic() < deadline:
+            if time.monotonic() >= next_sample:
+                service.sample_memory()
+                next_sample = time.monotonic() + 15
+            action = rng.choices(list(ACTIONS), weights=list(ACTIONS.values()))[0]
+            jobs = all_jobs(client)
+            unfinished = [j for j in jobs if j["state"] not in TERMINAL]
+            active = [j for j in unfinished if j["state"] in ("running", "needs_attention")]
+            if action == "submit" and len(unfinished) < args.max_unfinished:
+                _, kind, params = rng.choices(JOBS, weights=[w for w, _, _ in JOBS])[0]
+                response = request(client, "POST", "/api/jobs", json={"kind": kind, "params": params})
+                done["submit" if response is not None and response.status_code == 201 else "submit_refused"] += 1
+            elif action == "abort" and unfinished:
+                response = request(client, "POST", f"/api/jobs/{rng.choice(unfinished)['id']}/abort")
+                done[f"abort_{response.status_code if response is not None else 'error'}"] += 1
+            elif action == "reset" and (stuck := [j for j in active if j["state"] == "needs_attention"]):
+                response = request(client, "POST", f"/api/jobs/{rng.choice(stuck)['id']}/reset")
+                done[f"reset_{response.status_code if response is not None else 'error'}"] += 1
+            elif action == "kill_worker" and active:
+                pid = worker_pid(service.data_dir, rng.choice(active)["id"])
+                if pid is not None:
+                    os.killpg(pid, signal.SIGKILL)
+                    done["kill_worker"] += 1
+            elif action in ("restart", "crash"):
+                service.sample_memory()
+                service.stop(crash=action == "crash")
+                time.sleep(rng.uniform(0.0, 3.0))  # workers go on meanwhile
+                service.start()
+                done[action] += 1
+            time.sleep(rng.uniform(0.2, 2.0))
+        # Let everything end: free the stuck scrapers, abort what is still waiting after a while.
+        drain_deadline = time.monotonic() + 600
+        while time.monotonic() < drain_deadline:
+            unfinished = [j for j in all_jobs(client) if j["state"] not in TERMINAL]
+            if not unfinished:
+                break
+            for job in unfinished:
+                if job["state"] == "needs_attention":
+                    request(client, "POST", f"/api/jobs/{job['id']}/reset")
+            if time.monotonic() > drain_deadline - 300:
+                for job in unfinished:
+                    request(client, "POST", f"/api/jobs/{job['id']}/abort")
+            time.sleep(2)
+        jobs = all_jobs(client)
+        problems = []
+        states: Counter[str] = Counter()
+        for job in jobs:
+            states[job["state"]] += 1
+            response = request(client, "GET", f"/api/jobs/{job['id']}/events", params={"limit": 10_000})
+            events = response.json() if response is not None else []
+            ends = [e for e in events if e["kind"] == "state" and e["data"]["to"] in TERMINAL]
+            launches = sum(e["kind"] == "worker_started" for e in events)
+            if job["state"] not in TERMINAL:
+                problems.append(f"job {job['id']} did not end: {job['state']}")
+            if len(ends) != 1:
+                problems.append(f"job {job['id']} ended {len(ends)} times")
+            if launches > 1:
+                problems.append(f"job {job['id']} was launched {launches} times")
+        service.sample_memory()
+    finally:
+        client.close()
+        service.stop()
+    ports = [service.port, service.grpc_port, service.web_port]
+    settle = time.monotonic() + 30  # a worker that reported its end may still be closing its viewers
+    while leftovers(root, ports) and time.monotonic() < settle:
+        time.sleep(1)
+    orphans = leftovers(root, ports)
+    problems += [f"left over: {line}" for line in orphans]
+    log = (root / "service.log").read_text(errors="replace")
+    errors = [line for line in log.splitlines() if line.startswith("ERROR") or "Traceback" in line]
+    problems += [f"log: {line[:200]}" for line in errors[:10]]
+    lives = []
+    for life in service.lives:
+        samples = life["rss"]
+        settled = [rss for t, rss in samples if t >= 180] or [rss for _, rss in samples]
+        lives.append(
+            {
+                "minutes": round(samples[-1][0] / 60, 1) if samples else 0,
+                "rss_mib_settled": round(settled[0] / 1024, 1) if settled else None,
+                "rss_mib_end": round(samples[-1][1] / 1024, 1) if samples else None,
+            }
+        )
+    longest = max(lives, key=lambda life: life["minutes"]) if lives else None
+    if longest and longest["rss_mib_settled"] and longest["minutes"] >= 6:
+        growth = longest["rss_mib_end"] / longest["rss_mib_settled"]
+        if growth > 1.25:
+            problems.append(f"memory grew {growth:.2f}x over the longest life ({longest})")
+    report = {
+        "command": "python benchmarks/soak.py " + " ".join(argv),
+        "minutes": args.minutes,
+        "seed": args.seed,
+        "jobs": len(jobs),
+        "states": dict(states),
+        "actions": dict(done),
+        "service_lives": lives,
+        "log_errors": len(errors),
+        "leftover_processes": len(orphans),
+        "problems": problems,
+        "ok": not problems,
+    }
+    text = json.dumps(report, indent=2)
+    print(text)
+    if args.out:
+        args.out.write_text(text + "\n")
+    return 0 if not problems else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1:]))
