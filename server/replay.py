@@ -1,7 +1,9 @@
 """A viser replay of a finished scraping run: ``python -m server.replay <job directory> --port P``.
 
 Reads the run's ``messages.jsonl`` (its telemetry frames, powder maps and events) and serves the
-same 3D view as the live one, with a time slider, until it is stopped.
+same 3D view as the live one, with a time slider, until it is stopped (SIGTERM) or, with
+``--until-stdin-closes``, until its standard input ends: the service starts it so, holding the
+pipe's other end, so that a replay never outlives the service, however the service ends.
 """
 
 from __future__ import annotations
@@ -23,15 +25,24 @@ def main(argv: list[str]) -> int:
     parser.add_argument("run_dir", type=Path)
     parser.add_argument("--host", default="127.0.0.1")
     parser.add_argument("--port", type=int, required=True)
+    parser.add_argument("--until-stdin-closes", action="store_true", help="stop when standard input ends")
     args = parser.parse_args(argv)
     job = json.loads((args.run_dir / "job.json").read_text())
     params = ScrapeParams.model_validate(job["params"])
     replay = replay_for_scrape(params, load_messages(args.run_dir / "messages.jsonl"), host=args.host, port=args.port)
     done = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: done.set())
+    if args.until_stdin_closes:
+        threading.Thread(target=_set_at_end_of_input, args=(done,), name="stdin-watch", daemon=True).start()
     done.wait()
     replay.close()
     return 0
+
+
+def _set_at_end_of_input(done: threading.Event) -> None:
+    while sys.stdin.buffer.read(4096):
+        pass
+    done.set()
 
 
 if __name__ == "__main__":

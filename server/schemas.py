@@ -148,6 +148,7 @@ class Health(BaseModel):
         "and this one takes over when it stops."
     )
     supervisor_holder: str | None = Field(default=None, description="For a standby: who supervises the store.")
+    rerun_viewer: Literal["up", "down", "off"] = Field(description="The live Rerun viewer this service runs.")
     problems: list[str] = Field(default_factory=list, description="What is wrong, in words, with what to do.")
 
 

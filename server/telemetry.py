@@ -1,12 +1,20 @@
 """The service's live viewers: a Rerun gRPC proxy with the web viewer bundled in rerun-sdk (one for
 all jobs, a child process), a port for each scraping run's viser view (served by its worker), and
-viser replays of finished runs (child processes started on demand, stopped when idle)."""
+viser replays of finished runs (child processes started on demand, stopped when idle); and the
+repair of a recording whose writer was killed.
+
+The viewer and the replays are the service's own: they end with it (the viewer by the kernel's
+parent-death signal, a replay when the pipe from the service closes), and one that outlived an
+earlier life of the service anyway is ended at the next start (server/viewer_processes.py). Every
+process the service starts runs with Rerun's usage analytics off (server/rerun_command.py).
+"""
 
 from __future__ import annotations
 
 import contextlib
 import logging
 import os
+import shutil
 import signal
 import socket
 import subprocess
@@ -16,8 +24,10 @@ import time
 import urllib.request
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Literal, TypedDict
 from urllib.parse import quote
 
+from server import rerun_command, viewer_processes
 from server.jobs.states import ACTIVE, JobState
 from server.models import Job
 from server.settings import Settings
@@ -25,7 +35,10 @@ from server.settings import Settings
 logger = logging.getLogger("scrapelab.telemetry")
 
 RECORDING = "recording.rrd"
+PARTIAL_RECORDING = "recording.partial.rrd"
 REPLAY_IDLE_S = 15 * 60.0
+VIEWER_START_S = 20.0
+REPLAY_START_S = 60.0
 
 
 def free_port(host: str = "127.0.0.1") -> int:
@@ -43,7 +56,26 @@ def _wait_http(url: str, timeout: float) -> bool:
     return False
 
 
+def _wait_ready(process: subprocess.Popen[bytes], ports: list[int], url: str, timeout: float) -> str | None:
+    """None once ``process``, our child, listens on every port and answers at ``url``; otherwise
+    what went wrong. An answer alone proves nothing: another process may hold the port."""
+    deadline = time.monotonic() + timeout
+    while not all(viewer_processes.listens(process.pid, port) for port in ports):
+        if process.poll() is not None:
+            return f"exited at start with code {process.returncode}"
+        if time.monotonic() > deadline:
+            return f"did not listen on port {', '.join(map(str, ports))} within {timeout:.0f} s"
+        time.sleep(0.1)
+    if not _wait_http(url, max(deadline - time.monotonic(), 1.0)):
+        return f"did not answer at {url}"
+    if process.poll() is not None:
+        return f"exited at start with code {process.returncode}"
+    return None
+
+
 def _stop(process: subprocess.Popen[bytes]) -> None:
+    if process.stdin is not None:
+        process.stdin.close()
     with contextlib.suppress(ProcessLookupError):
         os.killpg(process.pid, signal.SIGTERM)
     try:
@@ -61,12 +93,19 @@ class _Replay:
     last_used: float
 
 
+class ViewerStatus(TypedDict):
+    rerun: Literal["up", "down", "off"]
+    reason: str | None
+
+
 class LiveViewers:
     def __init__(self, settings: Settings) -> None:
         self.settings = settings
         self.rerun: subprocess.Popen[bytes] | None = None
         self.grpc_port = settings.rerun_grpc_port
         self.web_port = settings.rerun_web_port
+        self.processes = viewer_processes.ProcessRecords(settings.data_dir / viewer_processes.PROCESS_DIR)
+        self._rerun_problem = "not started"
         self._replays: dict[str, _Replay] = {}
         self._lock = threading.Lock()
 
@@ -81,45 +120,103 @@ class LiveViewers:
         return self.rerun is not None and self.rerun.poll() is None
 
     @property
+    def status(self) -> ViewerStatus:
+        """Whether the live Rerun viewer is up ("up", "down", "off") and, when not, why."""
+        if not self.settings.rerun_viewer:
+            return {"rerun": "off", "reason": "turned off (SCRAPELAB_RERUN_VIEWER=false)"}
+        if self.rerun_up:
+            return {"rerun": "up", "reason": None}
+        if self.rerun is not None:
+            log = self.settings.data_dir / "rerun.log"
+            return {"rerun": "down", "reason": f"it exited with code {self.rerun.returncode} (see {log})"}
+        return {"rerun": "down", "reason": self._rerun_problem}
+
+    @property
     def grpc_url(self) -> str | None:
         """Where workers stream (on this machine)."""
         return f"rerun+http://127.0.0.1:{self.grpc_port}/proxy" if self.rerun_up else None
 
     # -- life ---------------------------------------------------------------------------------
     def start(self) -> None:
+        """End what an earlier life of the service left running, then start the Rerun viewer.
+
+        .. warning:: Call it from a thread that lives as long as the service (the lifespan's): the
+           viewer ends when that thread does (see viewer_processes.die_with_parent).
+        """
+        self.processes.open()
+        for done in self.processes.end_left_over():
+            logger.warning("%s", done)
         if not self.settings.rerun_viewer:
             return
-        rerun = Path(sys.executable).with_name("rerun")
-        command = [str(rerun) if rerun.exists() else "rerun", "--serve-web", "--bind", self.settings.host]
+        problem = self._start_rerun()
+        if problem is not None:
+            self._rerun_problem = problem
+            logger.warning("no live Rerun viewer: %s; recordings are still written", problem)
+            return
+        logger.info("Rerun web viewer on http://%s:%d (gRPC %d)", self.public_host, self.web_port, self.grpc_port)
+
+    def _start_rerun(self) -> str | None:
+        """Start the viewer; None once it is up and ours, otherwise why it is not."""
+        ports = {self.grpc_port: "SCRAPELAB_RERUN_GRPC_PORT", self.web_port: "SCRAPELAB_RERUN_WEB_PORT"}
+        for port, setting in ports.items():
+            held = self._port_holder(port)
+            if held is not None:
+                return f"port {port} is already in use by {held}: end it, or set {setting} to a free port"
+        command = [str(rerun_command.RERUN), "--serve-web", "--bind", self.settings.host]
         command += ["--port", str(self.grpc_port), "--web-viewer-port", str(self.web_port)]
         command += ["--server-memory-limit", self.settings.rerun_memory_limit, "--hide-welcome-screen"]
         log = open(self.settings.data_dir / "rerun.log", "ab")  # noqa: SIM115  (the child holds it)
         try:
-            self.rerun = subprocess.Popen(command, stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
+            process = subprocess.Popen(
+                viewer_processes.die_with_parent(command),
+                stdin=subprocess.DEVNULL,
+                stdout=log,
+                stderr=subprocess.STDOUT,
+                env=rerun_command.rerun_environ(),
+                start_new_session=True,
+            )
         except OSError as err:
-            logger.warning("no live Rerun viewer (%s): recordings are still written", err)
-            return
+            return f"it could not be started ({err})"
         finally:
             log.close()
-        if not _wait_http(f"http://127.0.0.1:{self.web_port}/", timeout=20):
-            logger.warning("the Rerun viewer did not come up (see %s)", self.settings.data_dir / "rerun.log")
-            _stop(self.rerun)
-            self.rerun = None
-            return
-        logger.info("Rerun web viewer on http://%s:%d (gRPC %d)", self.public_host, self.web_port, self.grpc_port)
+        problem = _wait_ready(process, list(ports), f"http://127.0.0.1:{self.web_port}/", VIEWER_START_S)
+        if problem is not None:
+            _stop(process)
+            return f"it {problem} (see {self.settings.data_dir / 'rerun.log'})"
+        self.rerun = process
+        self.processes.record("rerun", process.pid)
+        return None
+
+    def _port_holder(self, port: int) -> str | None:
+        """Who listens on ``port`` already, in words (None: nobody)."""
+        holders = viewer_processes.holders(port)
+        if holders == []:
+            return None
+        if holders is None:
+            return "a process this service cannot see (another user's?)"
+        words = []
+        for holder in holders:
+            owner = self.processes.owner_of(holder.pid)
+            service = f", the viewer of the scrapelab service pid {owner.pid} on this data directory" if owner else ""
+            words.append(holder.describe() + service)
+        return "; ".join(words)
 
     def stop(self) -> None:
         if self.rerun is not None:
             _stop(self.rerun)
+            self.processes.forget("rerun")
         with self._lock:
-            for replay in self._replays.values():
+            for job_id, replay in self._replays.items():
                 _stop(replay.process)
+                self.processes.forget(f"replay-{job_id}")
             self._replays.clear()
+        self.processes.close()
 
     # -- for the supervisor ---------------------------------------------------------------------
     def worker_env(self, job: Job) -> dict[str, str]:
-        """What a worker needs to stream: the gRPC proxy, and for a scraping run its viser port."""
-        env = {}
+        """What a worker needs to stream: the gRPC proxy, and for a scraping run its viser port;
+        Rerun's analytics off."""
+        env = rerun_command.analytics_off_env()
         if self.grpc_url:
             env["SCRAPELAB_RERUN_GRPC"] = self.grpc_url
         if job.kind == "scrape" and self.settings.viser_view:
@@ -161,31 +258,95 @@ class LiveViewers:
             replay = self._replays.get(job.id)
             if replay is not None and replay.process.poll() is None:
                 replay.last_used = time.monotonic()
-                port = replay.port
             else:
-                port = self._start_replay(job)
+                replay = self._start_replay(job)
         # Started by this request or by another one a moment ago: either way, wait until it answers.
-        if not _wait_http(f"http://127.0.0.1:{port}/", timeout=60):
-            raise RuntimeError(f"the replay of job {job.id} did not start (see its replay.log)")
-        return port
+        problem = _wait_ready(replay.process, [replay.port], f"http://127.0.0.1:{replay.port}/", REPLAY_START_S)
+        if problem is not None:
+            raise RuntimeError(f"the replay of job {job.id} {problem} (see its replay.log)")
+        return replay.port
 
-    def _start_replay(self, job: Job) -> int:
-        """A replay process for ``job`` (called under the lock)."""
+    def _start_replay(self, job: Job) -> _Replay:
+        """A replay process for ``job`` (called under the lock). It ends when its standard input
+        does: when this service stops or dies (a request's thread may not live long enough for the
+        parent-death signal)."""
         port = free_port()
         command = [sys.executable, "-m", "server.replay", job.run_dir, "--host", self.settings.host]
         log = open(Path(job.run_dir) / "replay.log", "ab")  # noqa: SIM115  (the child holds it)
         try:
             process = subprocess.Popen(
-                [*command, "--port", str(port)], stdout=log, stderr=subprocess.STDOUT, start_new_session=True
+                [*command, "--port", str(port), "--until-stdin-closes"],
+                stdin=subprocess.PIPE,
+                stdout=log,
+                stderr=subprocess.STDOUT,
+                env=rerun_command.rerun_environ(),
+                start_new_session=True,
             )
         finally:
             log.close()
-        self._replays[job.id] = _Replay(process, port, time.monotonic())
-        return port
+        self.processes.record(f"replay-{job.id}", process.pid)
+        replay = self._replays[job.id] = _Replay(process, port, time.monotonic())
+        return replay
 
     def _reap(self) -> None:
         now = time.monotonic()
         for job_id, replay in list(self._replays.items()):
             if replay.process.poll() is not None or now - replay.last_used > REPLAY_IDLE_S:
                 _stop(replay.process)
+                self.processes.forget(f"replay-{job_id}")
                 del self._replays[job_id]
+
+
+def finalize_recording(run_dir: Path, timeout_s: float = 120.0) -> str | None:
+    """Check a finished job's recordings (an experiment's, one per ``seed_<S>``) and repair those
+    whose writer was killed.
+
+    None when they are fine or absent; otherwise a line for the job's events. A recording cut
+    short (its writer killed: no footer, perhaps a torn last message) is rewritten whole from what
+    decodes and replaces it atomically; the original stays beside it as ``recording.partial.rrd``.
+    Idempotent (a repaired recording is fine), never raises, and takes at most about ``timeout_s``
+    (a full 24x5 scraping run's 8 MB recording: ~0.3 s to find it fine, ~0.5 s to repair it).
+    """
+    deadline = time.monotonic() + timeout_s
+    notes = []
+    for path in [run_dir / RECORDING, *sorted(run_dir.glob(f"seed_*/{RECORDING}"))]:
+        note = _finalize(path, max(deadline - time.monotonic(), 1.0))
+        if note is not None:
+            notes.append(note if path.parent == run_dir else f"{path.parent.name}: {note}")
+    return "; ".join(notes) or None
+
+
+def _finalize(path: Path, timeout_s: float) -> str | None:
+    repaired = path.with_name(f".{RECORDING}.repair-{os.getpid()}-{threading.get_ident()}")
+    deadline = time.monotonic() + timeout_s
+    try:
+        if not path.exists():
+            return None
+        if path.stat().st_size == 0:
+            return "recording is empty: its writer died before writing any of it"
+        problem = rerun_command.verify(path, timeout_s)
+        if problem is None:
+            return None
+        chunks = rerun_command.rewrite(path, repaired, max(deadline - time.monotonic(), 1.0))
+        if chunks == 0:
+            return f"recording is partial: nothing in it decodes ({problem})"
+        still = rerun_command.verify(repaired, max(deadline - time.monotonic(), 1.0))
+        if still is not None:
+            return f"recording is partial: {problem}; its repair does not verify either ({still})"
+        partial = path.with_name(PARTIAL_RECORDING)
+        partial.unlink(missing_ok=True)
+        try:
+            os.link(path, partial)
+        except OSError:  # a file system without hard links
+            shutil.copyfile(path, partial)
+        os.replace(repaired, path)
+        return (
+            f"the recording was cut short ({problem}): repaired, {chunks} chunks kept; "
+            f"the original is kept as {PARTIAL_RECORDING}"
+        )
+    except subprocess.TimeoutExpired:
+        return f"recording is partial: checking it took over {timeout_s:.0f} s, it was left as it is"
+    except (OSError, RuntimeError) as err:
+        return f"recording is partial: it could not be checked or repaired ({err})"
+    finally:
+        repaired.unlink(missing_ok=True)

@@ -27,6 +27,7 @@ import signal
 import threading
 import time
 from collections.abc import Callable, Iterator
+from concurrent.futures import Future, ThreadPoolExecutor
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from datetime import datetime
@@ -46,7 +47,7 @@ from server.jobs.states import ACTIVE, TERMINAL, IllegalTransition, JobState
 from server.jobs.store import add_event, transition
 from server.models import Job, utcnow
 from server.settings import Settings
-from server.telemetry import LiveViewers
+from server.telemetry import LiveViewers, finalize_recording
 
 logger = logging.getLogger("scrapelab.supervisor")
 
@@ -136,6 +137,9 @@ class Supervisor:
         self._written: dict[str, float] = {}
         self._linger: dict[str, int] = {}  # ended jobs whose worker still runs: signals sent so far
         self._troubles: dict[str, _JobTrouble] = {}
+        # Recordings checked (and repaired) off this thread: `rerun rrd verify` takes a fraction of a second.
+        self._recording_checks = ThreadPoolExecutor(1, thread_name_prefix="recording-check")
+        self._recording_notes: dict[str, Future[str | None]] = {}
         self._store_error: tuple[str, float] | None = None
         self._failed_ticks = 0
         self._lock = threading.RLock()
@@ -161,6 +165,7 @@ class Supervisor:
         self._wake.set()
         if self._thread is not None:
             self._thread.join(timeout=10)
+        self._recording_checks.shutdown(wait=False, cancel_futures=True)
         with self._lock:
             self._active = False
             if self.store_lock is not None:
@@ -260,6 +265,7 @@ class Supervisor:
             for job_id in list(self._handles):
                 ok = self._guarded(job_id, self._follow) and ok
             ok = self._launch_queued() and ok
+            ok = self._record_recording_notes() and ok
             if ok:
                 self._failed_ticks = 0
                 self._store_error = None
@@ -324,8 +330,8 @@ class Supervisor:
                 return
             drained = self._drain(session, job, final=True)
             self._finish(session, job, ExitStatus(code=None, known=False), channel.read_exit(run_dir), restart=True)
-            self._note_recording(session, job)
             session.commit()
+        self._check_recording(job)
         self._forget(job_id)
         self._publish(job, drained.messages)
 
@@ -355,7 +361,6 @@ class Supervisor:
                 job.exit_code = status.code
                 if handle.worker_id:
                     add_event(session, job, "worker_exited", f"worker {handle.worker_id} exited: {status.describe()}")
-                self._note_recording(session, job)
             elif ended or record is not None:
                 self._stop_lingering(session, job, handle)
             changed = job.updated_at != before
@@ -363,6 +368,7 @@ class Supervisor:
         self._remember(job_id, drained)
         if status is not None:
             self._forget(job_id)
+            self._check_recording(job)
         self._publish(job if changed else None, drained.messages, job_id)
 
     def _launch_queued(self) -> bool:
@@ -397,7 +403,7 @@ class Supervisor:
             session.commit()  # the claim: a compare-and-set, so no other writer starts this job too
             try:
                 handle = self.executor.launch(job.id, Path(job.run_dir), env)
-            except OSError as err:
+            except Exception as err:  # claimed but not started: it must end, not stay "running"
                 reason = f"the worker could not be started: {err}"
                 self._handles[job.id] = _NeverStarted(reason=reason)
                 self._hung[job.id] = reason
@@ -624,14 +630,28 @@ class Supervisor:
         transition(session, job, state, reason)
         logger.info("job %s %s: %s", job.id, state.value, reason)
 
-    def _note_recording(self, session: Session, job: Job) -> None:
+    def _check_recording(self, job: Job) -> None:
         """The worker is gone: a recording it could not close is repaired, or said to be partial."""
-        from server import telemetry  # TEMPORARY until finalize_recording lands
+        self._recording_notes[job.id] = self._recording_checks.submit(finalize_recording, Path(job.run_dir))
 
-        finalize = getattr(telemetry, "finalize_recording", None)
-        note = finalize(Path(job.run_dir)) if finalize else None
+    def _record_recording_notes(self) -> bool:
+        ok = True
+        for job_id, future in list(self._recording_notes.items()):
+            if future.done():
+                ok = self._guarded(job_id, self._add_recording_note) and ok
+        return ok
+
+    def _add_recording_note(self, job_id: str) -> None:
+        note = self._recording_notes[job_id].result()
         if note:
-            add_event(session, job, "recording", note)
+            with self._session() as session:
+                job = session.get(Job, job_id)
+                if job is not None:
+                    add_event(session, job, "recording", note)
+                    session.commit()
+            if job is not None:
+                self._publish(job, [])
+        del self._recording_notes[job_id]
 
     def _signal(self, session: Session, job: Job, handle: WorkerHandle, sig: signal.Signals, why: str = "") -> None:
         handle.send_signal(sig)

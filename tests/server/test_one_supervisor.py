@@ -396,3 +396,22 @@ def test_a_job_ends_when_its_result_is_known_not_when_its_viewers_have_closed(tm
             assert job["exit_reason"] and job["result"]["passes_done"] == 1
     finally:
         kill_leftover_workers(settings)
+
+
+def test_a_killed_workers_recording_verifies_once_its_job_has_ended(service: Api) -> None:
+    from server.rerun_command import RERUN, rerun_environ
+
+    job = service.submit("scrape", {"policy": "scripted", "regions": 24, "passes": 5})
+    service.wait(job["id"], "running", until=lambda j: j["progress"].get("region", 0) >= 1)
+    os.killpg(worker_pid(job, service.settings), signal.SIGKILL)
+    service.wait(job["id"], "failed")
+    note = _wait_for(
+        lambda: next((e for e in service.events(job["id"]) if e["kind"] == "recording"), None),
+        what="the recording's check",
+    )
+    assert "repaired" in note["message"], note
+    recording = service.settings.jobs_dir.resolve() / job["id"] / "recording.rrd"
+    verified = subprocess.run(
+        [str(RERUN), "rrd", "verify", str(recording)], env=rerun_environ(), capture_output=True, text=True
+    )
+    assert verified.returncode == 0, verified.stderr[-2000:]

@@ -1,17 +1,27 @@
 """Recordings and live viewers of jobs run by the service: the .rrd among a job's files, the Rerun
-web viewer and viser view links of the job record, and a finished run's replay."""
+web viewer and viser view links of the job record, a finished run's replay, the repair of a
+recording whose writer was killed, and Rerun's usage analytics, off."""
 
 from __future__ import annotations
 
+import json
+import subprocess
 import time
 import urllib.request
+from pathlib import Path
 
 import httpx
+import pytest
+from rerun.chunk import RrdReader
 
+from server.models import Job
+from server.rerun_command import RERUN, rerun_environ
 from server.settings import Settings
-from server.telemetry import free_port
-from tests.server.conftest import SMALL_SCRAPE, STUCK_SCRAPE, Api, make_settings, running_service
-from tests.telemetry.conftest import temporal_rows
+from server.telemetry import PARTIAL_RECORDING, RECORDING, LiveViewers, finalize_recording, free_port
+from tests.server.conftest import SMALL_SCRAPE, STUCK_SCRAPE, TOKEN_SETTING, Api, make_settings, running_service
+from tests.telemetry.conftest import record_and_kill, rerun_env, static_entities, temporal_rows, tiny_params
+from workflows.scraping.runner import run_scrape
+from workflows.telemetry import recorder_for_scrape
 from workflows.telemetry import rerun_layout as paths
 
 
@@ -76,3 +86,81 @@ def test_a_running_job_links_its_live_viewers_and_a_finished_one_its_replay(tmp_
         assert again.headers["location"] == redirect.headers["location"]  # one replay per run, reused
         other = api.wait(api.submit("evaluate", {"episodes": 1})["id"], "succeeded")
         assert api.client.get(f"/api/jobs/{other['id']}/viser", follow_redirects=False).status_code == 409
+
+
+def _verify(path: Path, tmp_path: Path) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(
+        [RERUN, "rrd", "verify", path], env=rerun_env(tmp_path), capture_output=True, text=True, timeout=120
+    )
+
+
+@pytest.mark.filterwarnings("ignore:RRD file has no footer")  # the killed original, read back for comparison
+def test_a_recording_cut_short_by_a_kill_is_repaired_once_the_job_has_ended(tmp_path: Path) -> None:
+    run_dir = tmp_path / "job"
+    run_dir.mkdir()
+    recording = run_dir / RECORDING
+    step, flushed = record_and_kill(recording)
+    original = recording.read_bytes()
+    assert "footer" in _verify(recording, tmp_path).stderr.lower()  # as the kill left it
+
+    note = finalize_recording(run_dir)
+
+    assert note is not None and "repaired" in note and "chunks kept" in note and PARTIAL_RECORDING in note
+    verified = _verify(recording, tmp_path)
+    assert verified.returncode == 0, verified.stderr
+    rows = temporal_rows(recording)
+    assert flushed <= rows[paths.FORCE] <= step  # every frame flushed before the kill is still there
+    assert rows == temporal_rows(run_dir / PARTIAL_RECORDING)  # and all else that decoded
+    assert f"{paths.ROBOT}/visual_geometries/panda_link1/visual_0" in static_entities(recording)
+    assert RrdReader(recording).blueprints()  # the layout, too
+    assert (run_dir / PARTIAL_RECORDING).read_bytes() == original
+    assert finalize_recording(run_dir) is None  # once repaired, it is fine
+
+
+def test_a_complete_absent_or_unreadable_recording_is_left_as_it_is(tmp_path: Path) -> None:
+    run_dir = tmp_path / "job"
+    run_dir.mkdir()
+    assert finalize_recording(run_dir) is None  # no recording at all (a job that failed at once)
+
+    recorder = recorder_for_scrape(tiny_params(), run_dir / RECORDING)
+    run_scrape(tiny_params(), telemetry=recorder.sink)
+    recorder.close()
+    complete = (run_dir / RECORDING).read_bytes()
+    started = time.monotonic()
+    assert finalize_recording(run_dir) is None
+    assert time.monotonic() - started < 10.0
+    assert (run_dir / RECORDING).read_bytes() == complete and not (run_dir / PARTIAL_RECORDING).exists()
+
+    (run_dir / RECORDING).write_bytes(b"not a recording" * 100)
+    note = finalize_recording(run_dir)
+    assert note is not None and note.startswith("recording is partial: nothing in it decodes")
+    assert (run_dir / RECORDING).read_bytes() == b"not a recording" * 100  # nothing better to put there
+    (run_dir / RECORDING).write_bytes(b"")
+    assert finalize_recording(run_dir) == "recording is empty: its writer died before writing any of it"
+    assert sorted(p.name for p in run_dir.iterdir()) == [RECORDING]  # no temporary file left behind
+    (run_dir / RECORDING).unlink()
+    (run_dir / "seed_3").mkdir()  # an experiment: a recording per seed
+    (run_dir / "seed_3" / RECORDING).write_bytes(b"")
+    assert finalize_recording(run_dir) == "seed_3: recording is empty: its writer died before writing any of it"
+
+
+def test_rerun_runs_with_its_usage_analytics_off(tmp_path: Path) -> None:
+    home = tmp_path / "home"
+    home.mkdir()
+    env = {**rerun_environ(tmp_path / "config"), "HOME": str(home), "XDG_DATA_HOME": str(home / "data")}
+    shown = subprocess.run([RERUN, "analytics", "config"], env=env, capture_output=True, text=True, timeout=60)
+    config = json.loads(shown.stdout)
+    assert config["analytics_enabled"] is False  # what rerun itself reads
+    assert config["config_file_path"] == str(tmp_path / "config" / "rerun" / "analytics.json")
+    assert "Welcome to Rerun" not in shown.stderr  # not a first start, which would turn them on
+    subprocess.run([RERUN, "rrd", "stats", "--no-decode", "/dev/null"], env=env, capture_output=True, timeout=60)
+    assert not list(home.rglob("*")) and not Path(config["data_dir_path"]).exists()  # no usage event kept to send
+
+
+def test_every_process_the_service_starts_gets_rerun_s_analytics_off(tmp_path: Path) -> None:
+    viewers = LiveViewers(Settings(data_dir=tmp_path / "data", api_tokens=TOKEN_SETTING, viser_view=False))
+    job = Job(id="j1", kind="scrape", run_dir=str(tmp_path / "data" / "jobs" / "j1"))
+    env = viewers.worker_env(job)  # a worker, and its telemetry processes, inherit it
+    settings = Path(env["XDG_CONFIG_HOME"]) / "rerun" / "analytics.json"
+    assert json.loads(settings.read_text())["analytics_enabled"] is False
+    assert env["FORCE_RERUN_ANALYTICS"] == "0"  # an inherited 1 would force them on

@@ -1,15 +1,19 @@
 import os
+import signal
+import subprocess
+import sys
+import textwrap
 from collections import Counter
 from pathlib import Path
 
 import pytest
-import rerun_cli
 from rerun.chunk import RrdReader
 
+from server.rerun_command import RERUN, analytics_off_env
 from workflows.scraping.params import ScrapeParams
 from workflows.scraping.runner import run_scrape
 
-RERUN_BINARY = Path(rerun_cli.__file__).parent / "rerun"
+RERUN_BINARY = RERUN
 
 
 def tiny_params(**overrides) -> ScrapeParams:
@@ -41,10 +45,56 @@ def static_entities(path: Path) -> set[str]:
 
 
 def rerun_env(tmp_path: Path) -> dict[str, str]:
-    """The rerun command with a fresh home: its first-start notice, no settings of this machine."""
+    """The rerun command with a fresh home (no settings of this machine) and its analytics off."""
     home = tmp_path / "home"
     home.mkdir(exist_ok=True)
-    return {**os.environ, "HOME": str(home), "XDG_CONFIG_HOME": str(home / ".config"), "XDG_DATA_HOME": str(home)}
+    return {**os.environ, "HOME": str(home), "XDG_DATA_HOME": str(home), **analytics_off_env(home / ".config")}
+
+
+KILLED_RUN = textwrap.dedent(
+    """
+    import sys
+    import time
+    from workflows.scraping.params import ScrapeParams
+    from workflows.scraping.runner import run_scrape
+    from workflows.telemetry import fan_out, recorder_for_scrape
+
+    params = ScrapeParams(policy="scripted", regions=24, passes=5)
+    recorder = recorder_for_scrape(params, sys.argv[1], flush_every_s=0.2, batch_interval_s=0.05)
+
+    last_step = 0
+
+    def progress(msg):
+        global last_step
+        if msg["type"] == "telemetry":
+            last_step = msg["step"]
+            if last_step % 50 == 0:
+                print(last_step, recorder.frames_flushed, flush=True)
+
+    run_scrape(params, telemetry=fan_out(recorder.sink, progress))
+    while True:  # on a loaded machine the recorder may lag the run: wait here to be killed
+        print(last_step, recorder.frames_flushed, flush=True)
+        time.sleep(0.1)
+    """
+)
+
+
+def record_and_kill(path: Path, flushed_at_least: int = 300) -> tuple[int, int]:
+    """Record a full scraping run to ``path`` in a process of its own and SIGKILL it mid-run, once
+    at least ``flushed_at_least`` frames are known to be in the file. Returns the run's last step
+    and the frames flushed by then: the file holds at least those, at most up to that step."""
+    job = subprocess.Popen([sys.executable, "-c", KILLED_RUN, str(path)], stdout=subprocess.PIPE, text=True)
+    assert job.stdout is not None
+    step = flushed = 0
+    for line in job.stdout:
+        step, flushed = map(int, line.split())
+        if flushed >= flushed_at_least:
+            break
+    job.send_signal(signal.SIGKILL)
+    job.wait(timeout=30)
+    job.stdout.close()
+    assert job.returncode == -signal.SIGKILL and flushed >= flushed_at_least
+    return step, flushed
 
 
 @pytest.fixture(scope="session")

@@ -3,8 +3,6 @@
 import math
 import signal
 import subprocess
-import sys
-import textwrap
 
 import gymnasium as gym
 import pytest
@@ -14,6 +12,7 @@ from server.telemetry import free_port
 from tests.telemetry.conftest import (
     RERUN_BINARY,
     column,
+    record_and_kill,
     rerun_env,
     static_entities,
     temporal_rows,
@@ -124,47 +123,10 @@ def test_evaluation_episodes_are_recorded_with_their_reward_and_goal(tmp_path):
     assert rows[paths.REGION_PASS] == steps  # the episode, as the pass
 
 
-KILLED_RUN = textwrap.dedent(
-    """
-    import sys
-    import time
-    from workflows.scraping.params import ScrapeParams
-    from workflows.scraping.runner import run_scrape
-    from workflows.telemetry import fan_out, recorder_for_scrape
-
-    params = ScrapeParams(policy="scripted", regions=24, passes=5)
-    recorder = recorder_for_scrape(params, sys.argv[1], flush_every_s=0.2, batch_interval_s=0.05)
-
-    last_step = 0
-
-    def progress(msg):
-        global last_step
-        if msg["type"] == "telemetry":
-            last_step = msg["step"]
-            if last_step % 50 == 0:
-                print(last_step, recorder.frames_flushed, flush=True)
-
-    run_scrape(params, telemetry=fan_out(recorder.sink, progress))
-    while True:  # on a loaded machine the recorder may lag the run: wait here to be killed
-        print(last_step, recorder.frames_flushed, flush=True)
-        time.sleep(0.1)
-    """
-)
-
-
 @pytest.mark.filterwarnings("ignore:RRD file has no footer")  # the footer is what a killed writer leaves out
 def test_the_recording_of_a_killed_run_still_opens(tmp_path):
     path = tmp_path / "killed.rrd"
-    job = subprocess.Popen([sys.executable, "-c", KILLED_RUN, str(path)], stdout=subprocess.PIPE, text=True)
-    assert job.stdout is not None
-    step = flushed = 0
-    for line in job.stdout:  # kill it mid-run, once some frames have been written and flushed
-        step, flushed = map(int, line.split())
-        if flushed >= 300:
-            break
-    job.send_signal(signal.SIGKILL)
-    job.wait(timeout=30)
-    assert job.returncode == -signal.SIGKILL and flushed >= 300
+    step, flushed = record_and_kill(path)  # mid-run, once some frames have been written and flushed
 
     rows = temporal_rows(path)
     assert flushed <= rows[paths.FORCE] <= step

@@ -14,15 +14,20 @@ router = APIRouter(tags=["service"])
 async def health(request: Request, settings: SettingsDep, supervisor: SupervisorDep) -> Health:
     """Is the service up and supervising, at which schema revision, how busy, what is wrong."""
     state = supervisor.health()
+    viewer = request.app.state.viewers.status
+    problems = list(state.problems)
+    if viewer["rerun"] == "down":
+        problems.append(f"the live Rerun viewer is down: {viewer['reason']}; recordings are still written")
     return Health(
-        status="degraded" if state.problems else "ok",
+        status="degraded" if problems else "ok",
         version=__version__,
         schema_revision=request.app.state.schema_revision,
         running_jobs=supervisor.running_jobs,
         max_concurrent_jobs=settings.max_concurrent_jobs,
         supervisor=state.role,  # type: ignore[arg-type]
         supervisor_holder=state.holder,
-        problems=state.problems,
+        rerun_viewer=viewer["rerun"],
+        problems=problems,
     )
 
 
