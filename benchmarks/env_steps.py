@@ -26,7 +26,7 @@ import numpy as np
 import panda_gym  # noqa: F401  (registers PandaReach-v3)
 import pybullet
 
-import workflows  # noqa: F401  (registers the scrapelab ids)
+import workflows.envs.registration  # noqa: F401  (registers the scrapelab ids)
 from workflows.scripted import ScriptedScraper
 
 

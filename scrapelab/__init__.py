@@ -1,8 +1,7 @@
 """scrapelab: supervised, learning-based vial scraping with a Franka Panda.
 
-``import scrapelab`` registers the PandaScrape environments with gymnasium.
+``import workflows.envs.registration`` registers the PandaScrape environments with gymnasium;
+``import scrapelab`` loads nothing heavy (``scrapelab serve`` runs a web process without torch).
 """
-
-import workflows  # noqa: F401  (registers the gymnasium ids)
 
 __version__ = "0.1.0"

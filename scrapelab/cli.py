@@ -9,7 +9,13 @@ import sys
 from collections.abc import Sequence
 from typing import TYPE_CHECKING, Any
 
-from pydantic import ValidationError
+from pydantic import BaseModel, ValidationError
+
+from workflows import ENV_IDS
+from workflows.envs.config import PowderProfile, PowderSpec
+from workflows.scraping.params import RegionSelection, ScrapeParams
+from workflows.training.assessment import EvaluateParams
+from workflows.training.config import DEFAULT_PRESET, EvalConfig, TrainConfig
 
 if TYPE_CHECKING:
     from workflows.scraping.protocol import CommandQueue, Sink
@@ -19,7 +25,7 @@ def _demo(args: argparse.Namespace) -> int:
     """Run scripted scraping episodes (no learning) and print what they achieved, as JSON lines."""
     import gymnasium as gym
 
-    import workflows  # noqa: F401  (registers the environments)
+    import workflows.envs.registration  # noqa: F401  (registers the environments)
     from workflows.scripted import ScriptedScraper
 
     env = gym.make(args.env, vial={"in_rack": not args.free_vial})
@@ -66,16 +72,14 @@ def _train(args: argparse.Namespace) -> int:
     threads = os.environ.get("SCRAPELAB_TORCH_THREADS")
     if threads:
         torch.set_num_threads(int(threads))
-    config = load_config_file(Path(args.config)) if args.config else build_config(args.preset)
-    updates: dict[str, object] = {}
-    for field, value in (("algo", args.algo), ("env_id", args.env), ("steps", args.steps), ("seed", args.seed)):
-        if value is not None:
-            updates[field] = value
-    if args.eval_every or args.eval_episodes:
-        updates["eval"] = {
-            "every": args.eval_every or config.eval.every,
-            "episodes": args.eval_episodes or config.eval.episodes,
-        }
+    if args.config:
+        config = load_config_file(Path(args.config), preset=args.preset)
+    else:
+        config = build_config(DEFAULT_PRESET if args.preset is None else args.preset)
+    updates = _given(algo=args.algo, env_id=args.env, steps=args.steps, seed=args.seed)
+    eval_updates = _given(every=args.eval_every, episodes=args.eval_episodes)
+    if eval_updates:
+        updates["eval"] = {**config.eval.model_dump(), **eval_updates}
     if updates:
         config = config.model_validate({**config.model_dump(), **updates})
     if args.curriculum and not config.curriculum:
@@ -96,15 +100,12 @@ def _train(args: argparse.Namespace) -> int:
 
 def _evaluate(args: argparse.Namespace) -> int:
     """Evaluate a saved policy (policy.zip) on K episodes, on its training geometry or another."""
-    from workflows.training.assessment import EvaluateParams, run_evaluation
+    from workflows.training.assessment import run_evaluation
 
-    params = EvaluateParams(
-        policy=args.model,
-        episodes=args.episodes,
-        seed=args.seed,
-        env_id=args.env,
-        env_kwargs=json.loads(args.env_kwargs) if args.env_kwargs else {},
-    )
+    raw = {"policy": args.model, **_given(episodes=args.episodes, seed=args.seed, env_id=args.env)}
+    if args.env_kwargs:
+        raw["env_kwargs"] = json.loads(args.env_kwargs)
+    params = EvaluateParams.model_validate(raw)
     record = run_evaluation(params)
     record.pop("per_episode")
     print(json.dumps({"model": args.model, **record}), flush=True)
@@ -115,26 +116,10 @@ def _scrape(args: argparse.Namespace) -> int:
     """A full scraping run in simulation; JSON-lines protocol with --protocol, for people otherwise."""
     from pathlib import Path
 
-    from workflows.scraping.params import ScrapeParams
     from workflows.scraping.protocol import CommandQueue, json_lines_sink, read_commands
     from workflows.scraping.runner import run_scrape
 
-    raw: dict[str, object] = json.loads(args.params) if args.params else {}
-    raw.update(policy=args.policy, regions=args.regions, passes=args.passes, seed=args.seed)
-    raw["force_limit_n"] = args.force_limit
-    raw["region_selection"] = args.select
-    raw.setdefault("powder", {})
-    raw["powder"] = {**raw["powder"], "profile": args.powder}  # type: ignore[dict-item]
-    if args.free_vial:
-        raw["vial"] = {**raw.get("vial", {}), "in_rack": False}  # type: ignore[dict-item]
-    faults = []
-    for spec in args.stuck or []:
-        region, _, pass_index = spec.partition(":")
-        if not (region.isdigit() and pass_index.isdigit()):
-            raise ValueError(f"--stuck takes REGION:PASS (numbers from 0), not {spec!r}")
-        faults.append({"region": int(region), "pass": int(pass_index)})
-    raw["faults"] = faults
-    params = ScrapeParams.model_validate(raw)
+    params = _scrape_params(args)
     commands = CommandQueue()
     if args.protocol:
         sink = json_lines_sink(sys.stdout)
@@ -149,6 +134,57 @@ def _scrape(args: argparse.Namespace) -> int:
             f"(real-time factor {summary['real_time_factor']}); summary in {Path(args.out) / 'summary.json'}"
         )
     return 0 if summary["state"] == "succeeded" else 1
+
+
+def _scrape_params(args: argparse.Namespace) -> ScrapeParams:
+    """``--params``, then each flag given over it; a flag left out leaves ``--params`` (or the default)."""
+    raw = json.loads(args.params) if args.params else {}
+    if not isinstance(raw, dict):
+        raise ValueError(f"--params takes a JSON object, e.g. '{{\"regions\": 6}}', not {args.params!r}")
+    raw.update(
+        _given(
+            policy=args.policy,
+            regions=args.regions,
+            passes=args.passes,
+            force_limit_n=args.force_limit,
+            region_selection=args.select,
+            seed=args.seed,
+        )
+    )
+    if args.powder is not None:
+        raw["powder"] = _merged(raw.get("powder"), profile=args.powder)
+    if args.free_vial:
+        raw["vial"] = _merged(raw.get("vial"), in_rack=False)
+    if args.stuck is not None:
+        raw["faults"] = [_stuck_fault(spec) for spec in args.stuck]
+    return ScrapeParams.model_validate(raw)
+
+
+def _given(**flags: object) -> dict[str, object]:
+    """The flags given on the command line: argparse leaves the others None, so that a default is
+    written once, in the parameters' model, and never overwrites a value from a file or ``--params``."""
+    return {name: value for name, value in flags.items() if value is not None}
+
+
+def _default(model: type[BaseModel], field: str) -> object:
+    """A field's default, for a flag's help."""
+    return model.model_fields[field].default
+
+
+def _merged(given: object, **fields: object) -> object:
+    """A nested model's fields from ``--params`` with a flag's fields over them."""
+    if given is None:
+        return fields
+    if isinstance(given, dict):
+        return {**given, **fields}
+    return given  # not a mapping: validation says what is wrong with it
+
+
+def _stuck_fault(spec: str) -> dict[str, int]:
+    region, _, pass_index = spec.partition(":")
+    if not (region.isdigit() and pass_index.isdigit()):
+        raise ValueError(f"--stuck takes REGION:PASS (numbers from 0), not {spec!r}")
+    return {"region": int(region), "pass": int(pass_index)}
 
 
 def _human_sink(commands: CommandQueue, interactive: bool) -> Sink:
@@ -232,36 +268,37 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="scrapelab", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
     demo = sub.add_parser("demo", help="run scripted scraping episodes in simulation and print the results")
-    demo.add_argument(
-        "--env",
-        default="scrapelab/PandaScrape-v0",
-        choices=["scrapelab/PandaScrape-v0", "scrapelab/PandaInsertScrape-v0"],
-    )
+    demo.add_argument("--env", default=ENV_IDS[0], choices=ENV_IDS)
     demo.add_argument("--episodes", type=int, default=1)
     demo.add_argument("--seed", type=int, default=0)
     demo.add_argument("--free-vial", action="store_true", help="vial free on the bench instead of in a rack")
     demo.set_defaults(func=_demo)
 
+    # Flags that set a parameter default to None: the model's default applies unless one is given.
     train = sub.add_parser("train", help="train TQC or SAC with HER (one seed, or --seeds for an experiment)")
-    train.add_argument("--algo", choices=["tqc", "sac"])
-    train.add_argument("--env", choices=["scrapelab/PandaScrape-v0", "scrapelab/PandaInsertScrape-v0"])
-    train.add_argument("--preset", default="cpu", help="hyperparameter preset of workflows/training/hyperparams.yml")
+    train.add_argument("--algo", choices=["tqc", "sac"], help=f"default {_default(TrainConfig, 'algo')}")
+    train.add_argument("--env", choices=ENV_IDS, help=f"default {_default(TrainConfig, 'env_id')}")
+    train.add_argument(
+        "--preset",
+        help=f"hyperparameter preset of workflows/training/hyperparams.yml (default {DEFAULT_PRESET}, "
+        "or the --config file's)",
+    )
     train.add_argument("--config", help="YAML run config (preset, hyperparams, curriculum, eval, env_kwargs)")
     train.add_argument("--steps", type=int, help="environment steps (the whole budget without a curriculum)")
     train.add_argument("--seed", type=int)
     train.add_argument("--seeds", type=int, nargs="+", help="run an experiment over these seeds")
     train.add_argument("--workers", type=int, help="parallel seeds (default: the number of cores)")
     train.add_argument("--curriculum", action="store_true", help="use the config's curriculum, or the paper's")
-    train.add_argument("--eval-every", type=int)
-    train.add_argument("--eval-episodes", type=int)
+    train.add_argument("--eval-every", type=int, help=f"environment steps (default {_default(EvalConfig, 'every')})")
+    train.add_argument("--eval-episodes", type=int, help=f"default {_default(EvalConfig, 'episodes')}")
     train.add_argument("--out", required=True, help="run directory")
     train.set_defaults(func=_train)
 
     ev = sub.add_parser("evaluate", help="evaluate a saved policy.zip")
     ev.add_argument("--model", required=True, help="a policy.zip or a run's model_*.zip, or 'default' (shipped)")
-    ev.add_argument("--episodes", type=int, default=20)
-    ev.add_argument("--seed", type=int, default=10_000)
-    ev.add_argument("--env", choices=["scrapelab/PandaScrape-v0", "scrapelab/PandaInsertScrape-v0"])
+    ev.add_argument("--episodes", type=int, help=f"default {_default(EvaluateParams, 'episodes')}")
+    ev.add_argument("--seed", type=int, help=f"seed of the first episode (default {_default(EvaluateParams, 'seed')})")
+    ev.add_argument("--env", choices=ENV_IDS, help="default: the env the policy was trained on")
     ev.add_argument(
         "--env-kwargs", help='JSON, e.g. \'{"vial": {"inner_radius": 0.009}, "scraper": {"length": 0.14}}\''
     )
@@ -274,17 +311,32 @@ def build_parser() -> argparse.ArgumentParser:
     cmp.add_argument("--title", default="")
     cmp.set_defaults(func=_compare)
 
-    sc = sub.add_parser("scrape", help="run the full scraping procedure in simulation")
-    sc.add_argument("--policy", default="default", help="default (shipped TQC), scripted, or a policy.zip")
-    sc.add_argument("--regions", type=int, default=24)
-    sc.add_argument("--passes", type=int, default=5)
-    sc.add_argument("--force-limit", type=float, default=20.0, help="|Fz| limit, N")
-    sc.add_argument("--select", choices=["all", "powder"], default="all", help="all regions, or those with powder")
-    sc.add_argument("--powder", choices=["full", "one_side", "patches"], default="full")
+    sc = sub.add_parser(
+        "scrape",
+        help="run the full scraping procedure in simulation",
+        description="Flags given override the same parameters in --params; flags left out do not.",
+    )
+    sc.add_argument(
+        "--policy",
+        help=f"default (the shipped TQC), scripted, or a policy.zip (default: {_default(ScrapeParams, 'policy')!r})",
+    )
+    sc.add_argument("--regions", type=int, help=f"default {_default(ScrapeParams, 'regions')}")
+    sc.add_argument("--passes", type=int, help=f"per region (default {_default(ScrapeParams, 'passes')})")
+    sc.add_argument(
+        "--force-limit", type=float, help=f"|Fz| limit, N (default {_default(ScrapeParams, 'force_limit_n')})"
+    )
+    sc.add_argument(
+        "--select",
+        choices=[s.value for s in RegionSelection],
+        help=f"all regions, or those with powder (default {_default(ScrapeParams, 'region_selection')})",
+    )
+    sc.add_argument(
+        "--powder", choices=[p.value for p in PowderProfile], help=f"default {_default(PowderSpec, 'profile')}"
+    )
     sc.add_argument("--free-vial", action="store_true", help="vial free on the bench instead of in a rack")
     sc.add_argument("--stuck", action="append", metavar="REGION:PASS", help="simulate a stuck scraper there")
-    sc.add_argument("--seed", type=int, default=0)
-    sc.add_argument("--params", help="more parameters as JSON (vial, scraper, powder, total_force_limit_n, ...)")
+    sc.add_argument("--seed", type=int, help=f"default {_default(ScrapeParams, 'seed')}")
+    sc.add_argument("--params", help="parameters as a JSON object (vial, scraper, powder, total_force_limit_n, ...)")
     sc.add_argument("--protocol", action="store_true", help="JSON-lines messages on stdout, commands on stdin")
     sc.add_argument("--out", required=True)
     sc.set_defaults(func=_scrape)
@@ -300,7 +352,7 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: Sequence[str] | None = None) -> int:
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
     args = build_parser().parse_args(argv)
-    if getattr(args, "episodes", 1) < 1:
+    if getattr(args, "episodes", None) is not None and args.episodes < 1:
         print("scrapelab: --episodes must be at least 1", file=sys.stderr)
         return 2
     try:

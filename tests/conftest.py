@@ -2,7 +2,7 @@ import gymnasium as gym
 import numpy as np
 import pytest
 
-import workflows  # noqa: F401  (registers the environments)
+import workflows.envs.registration  # noqa: F401  (registers the environments)
 from workflows.scripted import ScriptedScraper
 
 

@@ -1,9 +1,9 @@
 """Rendered responses of the busiest reads (job lists, job records), kept until the job tables change.
 
-Every write to them goes through this process (the supervisor and the routes), so a commit that
-flushed a job or an event bumps ``version`` and invalidates everything; ``max_age_s`` bounds the
-age of the one value computed from the clock (a running job's ``duration_s``). A hit costs no
-database query and no serialisation.
+A commit of this process (the supervisor and the routes) that flushed a job or an event bumps
+``version`` and invalidates everything; ``max_age_s`` bounds the age of the rest: the one value
+computed from the clock (a running job's ``duration_s``) and, on a standby service, what the active
+one wrote. A hit costs no database query and no serialisation.
 """
 
 from __future__ import annotations

@@ -17,6 +17,7 @@ from pydantic import BaseModel, Field, model_validator
 from workflows.scraping.params import ScrapeParams
 from workflows.training.assessment import EvaluateParams
 from workflows.training.config import (
+    DEFAULT_PRESET,
     MAX_STAGES,
     CurriculumStage,
     TrainConfig,
@@ -43,7 +44,7 @@ class TrainParams(TrainConfig):
             description="Hyperparameters (hyperparams.yml).",
             json_schema_extra={"enum": sorted(load_presets())},
         ),
-    ] = "cpu"
+    ] = DEFAULT_PRESET
     # Wider than TrainConfig's on input: "paper" becomes the paper's stages before validation.
     curriculum: Annotated[
         Annotated[list[CurriculumStage], Field(max_length=MAX_STAGES)] | Literal["paper"] | None,
@@ -57,7 +58,7 @@ class TrainParams(TrainConfig):
     def _apply_preset(cls, data: Any) -> Any:
         if not isinstance(data, dict):
             return data
-        merged = with_preset(data.get("preset", "cpu"), data)
+        merged = with_preset(data.get("preset", DEFAULT_PRESET), data)
         if merged.get("curriculum") == "paper":
             steps = merged.get("steps", TrainConfig.model_fields["steps"].default)
             if isinstance(steps, int) and steps >= 1:

@@ -8,7 +8,7 @@ from typing import Any
 
 import gymnasium as gym
 
-import workflows  # noqa: F401  (registers the environments)
+import workflows.envs.registration  # noqa: F401  (registers the environments)
 from workflows.envs.config import START_INSIDE_TOP
 from workflows.envs.env import ScrapeEnv
 from workflows.scraping.params import ScrapeParams

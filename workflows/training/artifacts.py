@@ -10,9 +10,10 @@ import os
 import tempfile
 from collections.abc import Callable
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-from stable_baselines3.common.base_class import BaseAlgorithm
+if TYPE_CHECKING:  # only a type: importing this module must not load torch (the web process uses it)
+    from stable_baselines3.common.base_class import BaseAlgorithm
 
 
 def write_atomically(path: Path, write: Callable[[str], object], suffix: str = ".tmp") -> None:

@@ -23,6 +23,7 @@ from workflows.envs.config import START_INSIDE_TOP, START_OUTSIDE, StartRegion, 
 HYPERPARAMS_FILE = Path(__file__).with_name("hyperparams.yml")
 MAX_STEPS = 100_000_000
 MAX_STAGES = 16
+DEFAULT_PRESET = "cpu"
 
 
 class Algo(StrEnum):
@@ -91,13 +92,11 @@ class TrainConfig(_Model):
     """One training run. Without ``curriculum`` it is a single stage of ``steps`` on the env's own start."""
 
     algo: Algo = Algo.tqc
-    env_id: Annotated[str, Field(max_length=128, json_schema_extra={"enum": list(ENV_IDS)})] = (
-        "scrapelab/PandaScrape-v0"
-    )
+    env_id: Annotated[str, Field(max_length=128, json_schema_extra={"enum": list(ENV_IDS)})] = ENV_IDS[0]
     env_kwargs: dict[str, Any] = Field(
         default_factory=dict, max_length=len(TaskSpec.model_fields), description="vial, scraper, powder, reward, ..."
     )
-    preset: Annotated[str, Field(max_length=64)] = "cpu"
+    preset: Annotated[str, Field(max_length=64)] = DEFAULT_PRESET
     hyperparams: Hyperparams = Field(default_factory=Hyperparams)
     steps: Annotated[int, Field(ge=1, le=MAX_STEPS)] = 50_000
     curriculum: Annotated[list[CurriculumStage] | None, Field(max_length=MAX_STAGES)] = None
@@ -186,7 +185,7 @@ def load_presets(path: Path = HYPERPARAMS_FILE) -> dict[str, dict[str, Any]]:
 
 
 def build_config(
-    preset: str = "cpu",
+    preset: str = DEFAULT_PRESET,
     overrides: dict[str, Any] | None = None,
     hyperparams_file: Path | None = None,
 ) -> TrainConfig:
@@ -205,10 +204,11 @@ def with_preset(preset: str, overrides: dict[str, Any], hyperparams_file: Path |
     return {**entry, **overrides, "preset": preset, "hyperparams": hyper}
 
 
-def load_config_file(path: Path) -> TrainConfig:
-    """A run config from YAML: ``preset:`` plus any TrainConfig fields (``hyperparams:`` merged)."""
+def load_config_file(path: Path, preset: str | None = None) -> TrainConfig:
+    """A run config from YAML: ``preset:`` plus any TrainConfig fields (``hyperparams:`` merged);
+    ``preset``, when given, over the file's."""
     data = yaml.safe_load(Path(path).read_text()) or {}
     if not isinstance(data, dict):
         raise ValueError(f"{path}: expected a mapping of config fields")
-    preset = data.pop("preset", "cpu")
-    return build_config(preset, data)
+    file_preset = data.pop("preset", DEFAULT_PRESET)
+    return build_config(file_preset if preset is None else preset, data)

@@ -14,7 +14,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-import workflows  # noqa: F401  (registers the environments)
+import workflows.envs.registration  # noqa: F401  (registers the environments)
 from workflows.envs.config import StartRegion
 from workflows.envs.task import floor_centre
 
