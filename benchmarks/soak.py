@@ -45,6 +45,8 @@ JOBS: list[tuple[float, str, dict[str, Any]]] = [  # (weight, kind, params)
     (1, "train", {"algo": "sac", "preset": "cpu", "steps": 400, "eval": {"every": 200, "episodes": 1}}),
 ]
 ACTIONS = {"submit": 5, "abort": 1.5, "reset": 2, "kill_worker": 1, "restart": 0.4, "crash": 0.4, "wait": 3}
+# --long-lives: restarts every few minutes instead of every half minute, for the memory check
+LONG_LIVES = {**ACTIONS, "restart": 0.05, "crash": 0.05}
 
 
 def free_port() -> int:
@@ -173,9 +175,11 @@ def main(argv: list[str]) -> int:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--database-url", default=None, help="default: SQLite in the soak's data directory")
     parser.add_argument("--max-unfinished", type=int, default=6, help="submit only while fewer jobs are unfinished")
+    parser.add_argument("--long-lives", action="store_true", help="restart rarely: lives long enough for memory")
     parser.add_argument("--out", type=Path, default=None)
     args = parser.parse_args(argv)
     rng = random.Random(args.seed)
+    actions = LONG_LIVES if args.long_lives else ACTIONS
     root = Path(tempfile.mkdtemp(prefix="scrapelab-soak-"))
     service = Service(root / "data", args.database_url)
     service.start()
@@ -188,7 +192,7 @@ def main(argv: list[str]) -> int:
             if time.monotonic() >= next_sample:
                 service.sample_memory()
                 next_sample = time.monotonic() + 15
-            action = rng.choices(list(ACTIONS), weights=list(ACTIONS.values()))[0]
+            action = rng.choices(list(actions), weights=list(actions.values()))[0]
             jobs = all_jobs(client)
             unfinished = [j for j in jobs if j["state"] not in TERMINAL]
             active = [j for j in unfinished if j["state"] in ("running", "needs_attention")]
@@ -266,6 +270,7 @@ def main(argv: list[str]) -> int:
                 "rss_mib_end": round(samples[-1][1] / 1024, 1) if samples else None,
             }
         )
+    settled_all = [life["rss_mib_settled"] for life in lives if life["rss_mib_settled"]]
     longest = max(lives, key=lambda life: life["minutes"]) if lives else None
     if longest and longest["rss_mib_settled"] and longest["minutes"] >= 6:
         growth = longest["rss_mib_end"] / longest["rss_mib_settled"]
@@ -278,7 +283,10 @@ def main(argv: list[str]) -> int:
         "jobs": len(jobs),
         "states": dict(states),
         "actions": dict(done),
-        "service_lives": lives,
+        "service_lives": len(lives),
+        "longest_life": longest,
+        "rss_mib_first_and_last_life": [settled_all[0], settled_all[-1]] if settled_all else None,
+        "lives": lives,
         "log_errors": len(errors),
         "leftover_processes": len(orphans),
         "problems": problems,
