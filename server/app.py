@@ -63,6 +63,7 @@ def create_app(settings: Settings | None = None, executor: Executor | None = Non
             viewers,
             lock=store_lock(engine, me),
             me=me,
+            upkeep=viewers.keep_up,
         )
         app.state.supervisor.start()
         # What start-up loaded (pydantic models, the workflows' modules) lives as long as the service:

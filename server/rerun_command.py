@@ -14,7 +14,9 @@ that none of its native code could either.
    The file is therefore written whole (all the fields rerun requires) and atomically.
 
 .. warning:: The web viewer that ``rerun --serve-web`` serves sends its own usage events from the
-   browser (to ``tel.rerun.io``), whatever this file says: nothing on the server side turns that off.
+   browser (to ``tel.rerun.io``), whatever this file says, and no page can switch them off: the
+   service serves that viewer's files itself, under a policy that blocks them
+   (server/api/routes/viewer.py).
 """
 
 from __future__ import annotations

@@ -36,6 +36,7 @@ logger = logging.getLogger("scrapelab.telemetry")
 
 RECORDING = "recording.rrd"
 PARTIAL_RECORDING = "recording.partial.rrd"
+RERUN_VIEWER_PATH = "/api/rerun-viewer/"  # the web viewer's files, under a policy (server/api/routes/viewer.py)
 REPLAY_IDLE_S = 15 * 60.0
 VIEWER_START_S = 20.0
 REPLAY_START_S = 60.0
@@ -45,6 +46,12 @@ def free_port(host: str = "127.0.0.1") -> int:
     with socket.socket() as sock:
         sock.bind((host, 0))
         return int(sock.getsockname()[1])
+
+
+def _origin(host: str, port: int) -> str | None:
+    """``http://host:port`` as a Content-Security-Policy source; None for an IPv6 address (a
+    source cannot name one)."""
+    return None if ":" in host else f"http://{host}:{port}"
 
 
 def _wait_http(url: str, timeout: float) -> bool:
@@ -105,7 +112,7 @@ class LiveViewers:
         self.grpc_port = settings.rerun_grpc_port
         self.web_port = settings.rerun_web_port
         self.processes = viewer_processes.ProcessRecords(settings.data_dir / viewer_processes.PROCESS_DIR)
-        self._rerun_problem = "not started"
+        self._rerun_problem: str | None = "not started"
         self._replays: dict[str, _Replay] = {}
         self._lock = threading.Lock()
 
@@ -136,6 +143,24 @@ class LiveViewers:
         """Where workers stream (on this machine)."""
         return f"rerun+http://127.0.0.1:{self.grpc_port}/proxy" if self.rerun_up else None
 
+    @property
+    def web_viewer_upstream(self) -> str:
+        """Where the service fetches the web viewer's files from (Rerun's own web server)."""
+        host = self.settings.host
+        local = "127.0.0.1" if host in ("0.0.0.0", "::", "localhost") else host
+        return f"http://{f'[{local}]' if ':' in local else local}:{self.web_port}"
+
+    @property
+    def service_origins(self) -> list[str]:
+        """This service as the browser reaches it: by the links' host, or by loopback names."""
+        hosts = dict.fromkeys([self.public_host, "localhost", "127.0.0.1"])
+        return [origin for host in hosts if (origin := _origin(host, self.settings.port))]
+
+    @property
+    def grpc_origins(self) -> list[str]:
+        """The gRPC proxy as the links name it (any http origin where it is an IPv6 address)."""
+        return [_origin(self.public_host, self.grpc_port) or "http:"]
+
     # -- life ---------------------------------------------------------------------------------
     def start(self) -> None:
         """End what an earlier life of the service left running, then start the Rerun viewer.
@@ -154,6 +179,28 @@ class LiveViewers:
             logger.warning("no live Rerun viewer: %s; recordings are still written", problem)
             return
         logger.info("Rerun web viewer on http://%s:%d (gRPC %d)", self.public_host, self.web_port, self.grpc_port)
+
+    def keep_up(self) -> None:
+        """Start the viewer again if it is down: it died, or its ports were held when this service
+        started (a standby beside the active service's viewer, which is gone once it takes over).
+
+        .. warning:: The same thread rule as ``start``: the supervisor's thread calls it.
+        """
+        if not self.settings.rerun_viewer or self.rerun_up:
+            return
+        if self.rerun is not None:
+            logger.warning("the Rerun viewer exited (code %s): starting it again", self.rerun.returncode)
+            self.rerun = None
+            self.processes.forget("rerun")
+        problem = self._start_rerun()
+        if problem != self._rerun_problem:
+            if problem is None:
+                logger.info(
+                    "Rerun web viewer on http://%s:%d (gRPC %d)", self.public_host, self.web_port, self.grpc_port
+                )
+            else:
+                logger.warning("no live Rerun viewer: %s; recordings are still written", problem)
+        self._rerun_problem = problem
 
     def _start_rerun(self) -> str | None:
         """Start the viewer; None once it is up and ours, otherwise why it is not."""
@@ -242,8 +289,9 @@ class LiveViewers:
                 source = f"http://{host}:{self.settings.port}{links['recording']}"
             else:
                 source = None
-            if source:
-                links["rerun"] = f"http://{host}:{self.web_port}/?url={quote(source, safe='')}"
+            if source:  # the service's copy of the viewer, under its policy: no usage events leave
+                viewer = f"http://{host}:{self.settings.port}{RERUN_VIEWER_PATH}"
+                links["rerun"] = f"{viewer}?url={quote(source, safe='')}"
         if job.kind == "scrape":
             if active and job.viser_port:
                 links["viser"] = f"http://{host}:{job.viser_port}/"

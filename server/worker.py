@@ -60,7 +60,8 @@ def run_scrape_job(run_dir: Path, params: dict[str, Any], sink: Sink, report: Re
         summary = run_scrape(scrape, out_dir=run_dir, sink=recording_sink, commands=commands, telemetry=telemetry)
         compact = {k: v for k, v in summary.items() if k not in ("per_pass", "events", "params")}
         outcome = {"state": summary["state"], "reason": summary["reason"], "result": compact}
-        report(outcome)  # the run's end is known now; closing its viewers below takes seconds
+        telemetry.finish_recording()  # a job reported done has its recording.rrd complete
+        report(outcome)  # the run's end is known now; closing its live views below takes seconds
     return outcome
 
 

@@ -1,6 +1,6 @@
 from fastapi import APIRouter
 
-from server.api.routes import health, jobs, session, training
+from server.api.routes import health, jobs, session, training, viewer
 
 api_router = APIRouter(prefix="/api")
 api_router.include_router(health.router)
@@ -8,3 +8,4 @@ api_router.include_router(session.router)
 api_router.include_router(jobs.router)
 api_router.include_router(jobs.stream_router)
 api_router.include_router(training.router)
+api_router.include_router(viewer.router)

@@ -58,6 +58,7 @@ RESET_PENDING_S = 10.0
 # A worker that reported its end may take this long to close its viewers, then it is stopped.
 LINGER_S = 30.0
 STANDBY_POLL_S = 1.0
+UPKEEP_PERIOD_S = 10.0
 MAX_BACKOFF_S = 5.0
 ERROR_LOG_PERIOD_S = 60.0
 OPERATOR_TRIES = 8
@@ -120,6 +121,7 @@ class Supervisor:
         viewers: LiveViewers | None = None,
         lock: StoreLock | None = None,
         me: str = "this service",
+        upkeep: Callable[[], None] | None = None,
     ) -> None:
         self.viewers = viewers
         self.settings = settings
@@ -129,6 +131,8 @@ class Supervisor:
         self.snapshot = snapshot
         self.store_lock = lock
         self.me = me
+        self.upkeep = upkeep  # what the leader keeps running besides workers (the live viewer)
+        self._upkept = float("-inf")
         self._active = False
         self._handles: dict[str, WorkerHandle] = {}
         self._hung: dict[str, str] = {}  # why we killed a worker, recorded when it has ended
@@ -232,12 +236,23 @@ class Supervisor:
                 self._step_down()
                 delay = STANDBY_POLL_S
             else:
+                self._keep_up()
                 ok = self.tick()
                 delay = self.settings.poll_interval_s
                 if not ok:  # the store refused a write: try again, less often while it goes on
                     delay = min(MAX_BACKOFF_S, delay * 2 ** min(self._failed_ticks, 8))
             self._wake.wait(delay)
             self._wake.clear()
+
+    def _keep_up(self) -> None:
+        """Every ``UPKEEP_PERIOD_S`` while leading, from the first round on (a standby that takes over too)."""
+        if self.upkeep is None or time.monotonic() - self._upkept < UPKEEP_PERIOD_S:
+            return
+        self._upkept = time.monotonic()
+        try:
+            self.upkeep()
+        except Exception:
+            logger.exception("upkeep failed")
 
     def _lock_held(self) -> bool:
         assert self.store_lock is not None

@@ -415,3 +415,40 @@ def test_a_killed_workers_recording_verifies_once_its_job_has_ended(service: Api
         [str(RERUN), "rrd", "verify", str(recording)], env=rerun_environ(), capture_output=True, text=True
     )
     assert verified.returncode == 0, verified.stderr[-2000:]
+
+
+def test_a_standby_that_takes_over_starts_the_live_viewer_the_old_one_held(tmp_path: Path) -> None:
+    from server.telemetry import free_port
+
+    data_dir, database_url = tmp_path / "data", test_database_url()
+    viewer = {"rerun_viewer": "true", "rerun_grpc_port": free_port(), "rerun_web_port": free_port()}
+    first = ServiceProcess(data_dir, tmp_path / "first.log", database_url, **viewer).start()
+    second = None
+    try:
+        assert first.health()["rerun_viewer"] == "up"
+        second = ServiceProcess(data_dir, tmp_path / "second.log", database_url, **viewer).start()
+        standby = second.health()
+        assert standby["supervisor"] == "standby" and standby["rerun_viewer"] == "down"
+        assert any("already in use" in p for p in standby["problems"]), standby
+        first.kill()
+        health = _wait_for(
+            lambda: (h := second.health())["supervisor"] == "active" and h["rerun_viewer"] == "up" and h,
+            timeout=60,
+            what="the standby to lead, with its own viewer",
+        )
+        assert health["status"] == "ok", health
+        response = httpx.post(
+            f"{second.url}/api/jobs", json={"kind": "scrape", "params": STUCK_SCRAPE}, headers=auth("operator")
+        )
+        job_id = response.json()["id"]
+        live = _wait_for(
+            lambda: (j := httpx.get(f"{second.url}/api/jobs/{job_id}").json())["state"] == "needs_attention" and j,
+            timeout=90,
+        )
+        assert live["viewers"]["rerun"] and "proxy" in live["viewers"]["rerun"]
+        httpx.post(f"{second.url}/api/jobs/{job_id}/abort", headers=auth("operator"))
+    finally:
+        for service in (first, second):
+            if service is not None:
+                service.stop()
+        kill_leftover_workers(make_settings(data_dir, database_url=database_url))

@@ -9,6 +9,7 @@ import subprocess
 import time
 import urllib.request
 from pathlib import Path
+from urllib.parse import urlsplit
 
 import httpx
 import pytest
@@ -17,8 +18,23 @@ from rerun.chunk import RrdReader
 from server.models import Job
 from server.rerun_command import RERUN, rerun_environ
 from server.settings import Settings
-from server.telemetry import PARTIAL_RECORDING, RECORDING, LiveViewers, finalize_recording, free_port
-from tests.server.conftest import SMALL_SCRAPE, STUCK_SCRAPE, TOKEN_SETTING, Api, make_settings, running_service
+from server.telemetry import (
+    PARTIAL_RECORDING,
+    RECORDING,
+    RERUN_VIEWER_PATH,
+    LiveViewers,
+    finalize_recording,
+    free_port,
+)
+from tests.server.conftest import (
+    SMALL_SCRAPE,
+    STUCK_SCRAPE,
+    TOKEN_SETTING,
+    Api,
+    kill_leftover_workers,
+    make_settings,
+    running_service,
+)
 from tests.telemetry.conftest import record_and_kill, rerun_env, static_entities, temporal_rows, tiny_params
 from workflows.scraping.runner import run_scrape
 from workflows.telemetry import recorder_for_scrape
@@ -49,6 +65,26 @@ def test_a_scraping_job_leaves_a_recording_of_every_control_step(service: Api, t
     assert "recording.rrd" in {f["path"] for f in service.client.get(f"/api/jobs/{job['id']}/files").json()}
 
 
+def test_a_scraping_job_is_reported_done_only_once_its_recording_is_complete(tmp_path: Path) -> None:
+    settings = make_settings(tmp_path / "data", viser_view=True, port=free_port())
+    try:
+        with running_service(settings) as api:
+            job_id = api.submit("scrape", SMALL_SCRAPE)["id"]
+            recording = settings.jobs_dir.resolve() / job_id / RECORDING
+            snapshot = tmp_path / "at-succeeded.rrd"
+            deadline = time.monotonic() + 90
+            while (job := api.job(job_id))["state"] != "succeeded":
+                assert job["state"] not in ("failed", "aborted") and time.monotonic() < deadline, job
+                time.sleep(0.02)
+            snapshot.write_bytes(recording.read_bytes())  # as the file is when the job is first seen done
+            assert job["exit_code"] is None  # the worker is still closing its live views
+            verified = _verify(snapshot, tmp_path)
+            assert verified.returncode == 0, verified.stderr[-2000:]  # footer and all
+            assert temporal_rows(snapshot)[paths.FORCE] == job["result"]["control_steps"]
+    finally:
+        kill_leftover_workers(settings)
+
+
 def test_evaluation_and_training_jobs_record_their_episodes(service: Api, tmp_path) -> None:  # type: ignore[no-untyped-def]
     evaluation = service.wait(service.submit("evaluate", {"episodes": 2})["id"], "succeeded")
     length = sum(e["length"] for e in service.client.get(f"/api/jobs/{evaluation['id']}/metrics").json()["episodes"])
@@ -71,8 +107,20 @@ def test_a_running_job_links_its_live_viewers_and_a_finished_one_its_replay(tmp_
         job = api.submit("scrape", STUCK_SCRAPE)
         waiting = api.wait(job["id"], "needs_attention")
         viewers = waiting["viewers"]
-        assert f":{settings.rerun_web_port}/?url=rerun%2Bhttp" in viewers["rerun"]  # the live gRPC stream
-        assert _answers(viewers["rerun"])  # the web viewer bundled with rerun-sdk, served locally
+        # The web viewer bundled with rerun-sdk, through the service, on the live gRPC stream.
+        link = urlsplit(viewers["rerun"])
+        assert link.port == settings.port and link.path == RERUN_VIEWER_PATH
+        assert link.query.startswith(f"url=rerun%2Bhttp%3A%2F%2F127.0.0.1%3A{settings.rerun_grpc_port}")
+        page = api.client.get(f"{link.path}?{link.query}")
+        assert page.status_code == 200 and b"re_viewer.js" in page.content
+        policy = dict(d.split(" ", 1) for d in page.headers["content-security-policy"].split("; "))
+        assert policy["connect-src"].split() == [
+            "'self'",
+            f"http://127.0.0.1:{settings.port}",
+            f"http://localhost:{settings.port}",
+            f"http://127.0.0.1:{settings.rerun_grpc_port}",
+        ]  # nothing else: not tel.rerun.io, where the viewer sends usage events
+        assert api.client.get(f"{RERUN_VIEWER_PATH}re_viewer_bg.wasm").headers["content-type"] == "application/wasm"
         assert _answers(viewers["viser"])  # the run's own 3D view
         second = httpx.get(viewers["viser"], timeout=10)  # a second browser at once
         assert second.status_code == 200

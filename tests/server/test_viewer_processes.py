@@ -16,7 +16,7 @@ import httpx
 import pytest
 
 from server.settings import Settings
-from server.telemetry import LiveViewers, free_port
+from server.telemetry import RERUN_VIEWER_PATH, LiveViewers, free_port
 from server.viewer_processes import Identity, holders, terminate
 from tests.server.conftest import TOKEN_SETTING, auth, kill_leftover_workers
 from tests.server.processes import ServiceProcess
@@ -151,8 +151,8 @@ def run_with_live_link(service: Service) -> dict[str, Any]:
     running = service.wait(job["id"], lambda j: j["state"] == "running" or j["state"] == "succeeded")
     assert running["state"] == "running", "the run ended before it was seen running"
     link = running["viewers"]["rerun"]
-    assert link and f":{service.web_port}/?url=rerun%2Bhttp" in link, running["viewers"]
-    assert httpx.get(link, timeout=10).status_code == 200
+    assert link and f"{RERUN_VIEWER_PATH}?url=rerun%2Bhttp" in link, running["viewers"]
+    assert httpx.get(link, timeout=10).status_code == 200  # the service's copy of the viewer's page
     return service.wait(job["id"], lambda j: j["state"] == "succeeded")
 
 

@@ -30,8 +30,35 @@ RECORDING = "recording.rrd"
 LIVE_FRAMES_PER_S = 30.0
 
 
+class RunTelemetry:
+    """The run's sink (call it with each message) over its recording and its live views.
+
+    :meth:`finish_recording` closes the recording alone: ``recording.rrd`` is then complete, with
+    its footer, while the live views still show the end of the run. They close with the ``with``
+    block (a viser view takes a second or more to stop its server).
+    """
+
+    def __init__(self, recording: SubprocessConsumer, live: list[SubprocessConsumer]) -> None:
+        self._recording = recording
+        self._live = live
+        self._send = fan_out(recording.sink, thinned(fan_out(*(consumer.sink for consumer in live)), LIVE_FRAMES_PER_S))
+
+    def __call__(self, msg: dict[str, Any]) -> None:
+        self._send(msg)  # after finish_recording, to the live views only
+
+    def finish_recording(self) -> None:
+        """Write what is left of the recording and close its file (waits for that: a few tenths of
+        a second; its process exits meanwhile, and :meth:`close` waits for it)."""
+        self._recording.finish()
+
+    def close(self) -> None:
+        close_all([self._recording, *self._live])
+
+
 @contextlib.contextmanager
-def run_telemetry(params: ScrapeParams, run_dir: Path, name: str, recording_id: str | None = None) -> Iterator[Sink]:
+def run_telemetry(
+    params: ScrapeParams, run_dir: Path, name: str, recording_id: str | None = None
+) -> Iterator[RunTelemetry]:
     """A sink for the run's messages: recording (always) and live views (where configured)."""
     options: dict[str, Any] = {"name": name}
     if recording_id:
@@ -62,10 +89,11 @@ def run_telemetry(params: ScrapeParams, run_dir: Path, name: str, recording_id: 
             live.append(view.ready())
         except RuntimeError as err:  # a 3D view is a convenience: the run goes on without it
             logger.warning("no viser view: %s", err)
+    telemetry = RunTelemetry(recording, live)
     try:
-        yield fan_out(recording.sink, thinned(fan_out(*(consumer.sink for consumer in live)), LIVE_FRAMES_PER_S))
+        yield telemetry
     finally:
-        close_all([recording, *live])
+        telemetry.close()
 
 
 def thinned(sink: Sink, frames_per_s: float) -> Sink:

@@ -46,7 +46,9 @@ class ScrapeScene:
         return cls(spec, panda_with_scraper_urdf(params.scraper), params.force_limit_n, params.regions)
 
     @classmethod
-    def from_spec(cls, spec: TaskSpec, force_limit_n: float = 20.0) -> ScrapeScene:
+    def from_spec(
+        cls, spec: TaskSpec, force_limit_n: float = ScrapeParams.model_fields["force_limit_n"].default
+    ) -> ScrapeScene:
         return cls(spec, panda_with_scraper_urdf(spec.scraper), force_limit_n)
 
     # -- the vial ---------------------------------------------------------------------------------

@@ -130,8 +130,8 @@ class SubprocessConsumer:
     """A consumer built by ``factory(*args, **kwargs)`` in a child process, fed through ``sink``.
 
     ``info`` describes it (``url`` and ``port`` of a view, ``path`` and ``recording_id`` of a
-    recorder); after :meth:`close` it also holds the child's final counts (``frames_written``,
-    ``frames_shown``, ``dropped``). ``dropped`` counts, by message type, what the run's side
+    recorder); after :meth:`finish` (or :meth:`close`) it also holds the child's final counts
+    (``frames_written``, ``frames_shown``, ``dropped``). ``dropped`` counts, by message type, what the run's side
     dropped because the child was behind by more than ``max_backlog_bytes`` besides the pipe's own
     buffer (``pipe_bytes``, at most /proc/sys/fs/pipe-max-size); ``busy_s`` is the CPU time
     :meth:`sink` spent in the run's thread. With ``wait=False`` the constructor returns while the
@@ -161,7 +161,8 @@ class SubprocessConsumer:
         self._max_backlog = max_backlog_bytes
         self._next_send = 0.0
         self._lock = threading.Lock()  # a sink may be shared by threads (training's evaluation)
-        self._closed = False
+        self._closed = False  # no more messages taken (finish() has begun)
+        self._reaped = False  # close() has waited for the child's exit
         self._ready = False
         self._child_gone = False
         data_out, self._fd = os.pipe()
@@ -272,9 +273,10 @@ class SubprocessConsumer:
             self.dropped[str(msg.get("type"))] += 1
 
     # -- closing ----------------------------------------------------------------------------------
-    def close(self, timeout: float = 60.0) -> None:
-        """Write what is left, tell the child the run is over and wait for it to finish (at most
-        ``timeout`` seconds; a child that does not finish by then is killed)."""
+    def finish(self, timeout: float = 60.0) -> None:
+        """Write what is left and tell the child the run is over; returns once its consumer has
+        closed (a recorder's file is then complete, footer and all) and said so, while the child's
+        interpreter still exits (half a second more): :meth:`close` waits for that too."""
         if not self._ready and not self._closed:
             with contextlib.suppress(RuntimeError):  # it never started: nothing to finish
                 self.ready()
@@ -295,6 +297,15 @@ class SubprocessConsumer:
         reply = self._reply_within(deadline - time.monotonic())
         if reply is not None and "info" in reply:
             self.info.update(reply["info"])
+
+    def close(self, timeout: float = 60.0) -> None:
+        """:meth:`finish`, then wait for the child to exit (at most ``timeout`` seconds in all; a
+        child that has not exited by then is killed)."""
+        deadline = time.monotonic() + timeout
+        self.finish(timeout)
+        if self._reaped:
+            return
+        self._reaped = True
         try:
             self.process.wait(timeout=max(deadline - time.monotonic(), 1.0))
         except subprocess.TimeoutExpired:

@@ -1,0 +1,172 @@
+"""The Rerun web viewer a job links to, in a real headless Chromium with WebGL (SwiftShader): it
+shows the job's recording, or its live stream, and no request of the page leaves this machine.
+Rerun's own page would send usage events to tel.rerun.io, ask GitHub for its latest release and
+load Google's fonts; the service serves it under a policy that blocks them (server/api/routes/viewer.py)."""
+
+from __future__ import annotations
+
+import io
+import time
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+from urllib.parse import urlsplit
+
+import httpx
+import pytest
+
+from server.telemetry import RERUN_VIEWER_PATH, free_port
+from tests.e2e.conftest import CHROMIUM, CHROMIUM_ARGS, SCREENSHOTS, playwright_api
+from tests.server.conftest import SMALL_SCRAPE, STUCK_SCRAPE, Api, kill_leftover_workers, make_settings
+from tests.server.test_openapi_fuzz import serving
+
+Image = pytest.importorskip("PIL.Image")
+
+LOCAL_HOSTS = {"127.0.0.1", "localhost"}
+# WebGL without a GPU: ANGLE on SwiftShader, Chromium's software renderer.
+WEBGL_ARGS = [arg for arg in CHROMIUM_ARGS if arg != "--disable-gpu"] + [
+    "--use-angle=swiftshader",
+    "--enable-unsafe-swiftshader",
+    "--ignore-gpu-blocklist",
+]
+MIN_RECORDING = 100_000  # bytes: the run's robot, force traces, powder (an empty recording is a few hundred)
+LOAD_TIMEOUT_MS = 150_000  # a 43 MB wasm, compiled and run in software on a shared 2-core machine
+# The recording the viewer holds, as it would save it (it throws while there is none).
+HELD_RECORDING = "() => { try { return window._handle.save_recording().length } catch (e) { return 0 } }"
+
+
+@pytest.fixture(scope="module")
+def service(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Api]:
+    """The service with its live Rerun viewer, on a real port (the links name it)."""
+    settings = make_settings(
+        tmp_path_factory.mktemp("viewers") / "data",
+        rerun_viewer=True,
+        rerun_grpc_port=free_port(),
+        rerun_web_port=free_port(),
+        port=free_port(),
+    )
+    try:
+        with serving(settings) as url, httpx.Client(base_url=url, timeout=30) as client:
+            yield Api(client, settings)  # type: ignore[arg-type]  (httpx.Client has the same calls)
+    finally:
+        kill_leftover_workers(settings)
+
+
+@pytest.fixture(scope="module")
+def webgl_browser() -> Iterator[Any]:
+    if not Path(CHROMIUM).exists():
+        pytest.skip("no chromium: install Debian's chromium (.ci/run does)")
+    with playwright_api.sync_playwright() as playwright:
+        browser = playwright.chromium.launch(executable_path=CHROMIUM, args=WEBGL_ARGS)
+        yield browser
+        browser.close()
+
+
+@dataclass
+class Watched:
+    """What a page asked for: ``sent`` passed its policy (and ``left`` of those, for another
+    machine, were stopped here); ``blocked`` are the policy's refusals, as Chromium reports them."""
+
+    sent: list[str] = field(default_factory=list)
+    left: list[str] = field(default_factory=list)
+    blocked: list[str] = field(default_factory=list)
+    errors: list[str] = field(default_factory=list)
+
+
+@pytest.fixture
+def watched_page(webgl_browser: Any) -> Iterator[tuple[Any, Watched]]:
+    context = webgl_browser.new_context(viewport={"width": 1280, "height": 900})
+    watched = Watched()
+
+    def route(route: Any) -> None:
+        url = route.request.url
+        watched.sent.append(url)
+        if urlsplit(url).scheme in ("data", "blob") or urlsplit(url).hostname in LOCAL_HOSTS:
+            route.continue_()
+        else:
+            watched.left.append(url)
+            route.abort()
+
+    def console(message: Any) -> None:
+        if "violates the following Content Security Policy" in message.text:
+            watched.blocked.append(message.text.split("'")[1])  # "Connecting to '<url>' violates ..."
+
+    context.route("**/*", route)
+    page = context.new_page()
+    page.on("console", console)
+    page.on("pageerror", lambda err: watched.errors.append(str(err)))
+    yield page, watched
+    context.close()
+
+
+def _colours(png: bytes) -> int:
+    """How many colours a screenshot has (a blank or one-colour canvas: one or two)."""
+    image = Image.open(io.BytesIO(png)).convert("RGB").resize((320, 225))
+    return len(image.getcolors(320 * 225))
+
+
+def _shows_data(page: Any, frame: Any) -> tuple[int, int]:
+    """Wait until the viewer holds a recording and draws it; (its bytes, the canvas's colours)."""
+    held = colours = 0
+    deadline = time.monotonic() + LOAD_TIMEOUT_MS / 1000
+    while time.monotonic() < deadline:
+        held = frame.evaluate(HELD_RECORDING)
+        if held > MIN_RECORDING:
+            colours = _colours(frame.locator("#the_canvas_id").screenshot())
+            if colours > 200:
+                break
+        page.wait_for_timeout(1_000)  # not time.sleep: the routes above are served meanwhile
+    return held, colours
+
+
+def _assert_stayed_local(watched: Watched) -> None:
+    assert watched.sent, "the page asked for nothing?"
+    assert not watched.left, f"requests left the machine: {watched.left}"
+    hosts = {urlsplit(url).hostname for url in watched.sent if urlsplit(url).scheme.startswith("http")}
+    assert hosts <= LOCAL_HOSTS, hosts
+    assert not watched.errors, watched.errors
+
+
+@pytest.mark.parametrize("run", ["finished", "live"])
+def test_the_rerun_viewer_shows_a_run_and_nothing_leaves_the_machine(
+    service: Api, watched_page: tuple[Any, Watched], run: str
+) -> None:
+    page, watched = watched_page
+    if run == "finished":
+        job = service.wait(service.submit("scrape", SMALL_SCRAPE)["id"], "succeeded")
+        assert "recording.rrd" in job["viewers"]["rerun"]
+    else:  # the gRPC stream of a run waiting for an operator
+        job = service.wait(service.submit("scrape", STUCK_SCRAPE)["id"], "needs_attention")
+        assert "rerun%2Bhttp" in job["viewers"]["rerun"]
+    try:
+        link = job["viewers"]["rerun"]
+        assert urlsplit(link).path == RERUN_VIEWER_PATH
+        page.goto(link)
+        held, colours = _shows_data(page, page)
+        page.wait_for_timeout(3_000)  # what it sends once it runs, too
+        SCREENSHOTS.mkdir(parents=True, exist_ok=True)
+        page.screenshot(path=str(SCREENSHOTS / f"rerun-viewer-{run}.png"))
+    finally:
+        if run == "live":
+            service.post(job["id"], "abort")
+    assert held > MIN_RECORDING, f"the viewer holds no recording ({held} bytes); policy refusals: {watched.blocked}"
+    assert colours > 200, f"the viewer drew nothing much ({colours} colours)"
+    _assert_stayed_local(watched)
+    # What the policy stopped: the usage events, the update check (and the fonts, in page order).
+    assert any(url.startswith("https://tel.rerun.io/") for url in watched.blocked), watched.blocked
+    assert any(url.startswith("https://api.github.com/") for url in watched.blocked), watched.blocked
+
+
+def test_the_dashboard_embeds_the_service_s_viewer(service: Api, watched_page: tuple[Any, Watched]) -> None:
+    page, watched = watched_page
+    job = service.wait(service.submit("scrape", SMALL_SCRAPE)["id"], "succeeded")
+    page.goto(f"{service.client.base_url}/#/jobs/{job['id']}")
+    iframe = page.get_by_test_id("iframe-rerun")
+    assert iframe.get_attribute("src") == job["viewers"]["rerun"]
+    iframe.scroll_into_view_if_needed()  # a lazy frame loads once in view
+    frame = iframe.element_handle().content_frame()  # the dashboard's policy and the viewer's let it in
+    frame.wait_for_load_state("load")
+    held, _colours_drawn = _shows_data(page, frame)
+    assert held > MIN_RECORDING, f"the embedded viewer holds no recording; policy refusals: {watched.blocked}"
+    _assert_stayed_local(watched)
