@@ -21,7 +21,8 @@ class SchemaError(RuntimeError):
 
 
 def make_engine(url: str) -> Engine:
-    kwargs: dict[str, Any] = {}
+    # A server's connections die with it (a restart, a dropped network): test each before use.
+    kwargs: dict[str, Any] = {"pool_pre_ping": True}
     if url.startswith("sqlite"):
         # The supervisor thread and the request threads share it; SQLite serialises the writes.
         kwargs["connect_args"] = {"check_same_thread": False, "timeout": 30}

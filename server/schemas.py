@@ -65,6 +65,9 @@ class JobPublic(BaseModel):
     exit_code: int | None
     result: dict[str, Any] | None
     abort_requested_by: str | None
+    reset_requested_by: str | None = Field(
+        default=None, description="Who asked to reset the stuck scraper, until the run has resumed."
+    )
     heartbeat_at: datetime | None
     links: JobLinks
     viewers: JobViewers
@@ -91,6 +94,7 @@ class JobPublic(BaseModel):
             exit_code=job.exit_code,
             result=job.result,
             abort_requested_by=job.abort_requested_by,
+            reset_requested_by=job.reset_requested_by,
             heartbeat_at=job.heartbeat_at,
             viewers=JobViewers.model_validate(
                 viewers.links(job) if viewers is not None else {"recording": None, "rerun": None, "viser": None}

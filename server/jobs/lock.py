@@ -132,8 +132,8 @@ class AdvisoryLock:
                 {"key": ADVISORY_KEY},
             ).scalar()
             self._connection.commit()
-        except Exception:  # the connection is gone: so is the lock
-            logger.warning("lost the connection that holds the supervisor lock", exc_info=True)
+        except Exception as err:  # the connection is gone: so is the lock
+            logger.warning("lost the connection that holds the supervisor lock: %s", str(err).splitlines()[0][:200])
             self._drop()
             return False
         if not held:

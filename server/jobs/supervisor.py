@@ -59,6 +59,7 @@ RESET_PENDING_S = 10.0
 LINGER_S = 30.0
 STANDBY_POLL_S = 1.0
 UPKEEP_PERIOD_S = 10.0
+LOCK_CHECK_S = 1.0
 MAX_BACKOFF_S = 5.0
 ERROR_LOG_PERIOD_S = 60.0
 OPERATOR_TRIES = 8
@@ -133,6 +134,7 @@ class Supervisor:
         self.me = me
         self.upkeep = upkeep  # what the leader keeps running besides workers (the live viewer)
         self._upkept = float("-inf")
+        self._lock_checked = float("-inf")
         self._active = False
         self._handles: dict[str, WorkerHandle] = {}
         self._hung: dict[str, str] = {}  # why we killed a worker, recorded when it has ended
@@ -255,7 +257,12 @@ class Supervisor:
             logger.exception("upkeep failed")
 
     def _lock_held(self) -> bool:
+        """Asked of the lock at most every ``LOCK_CHECK_S`` (for PostgreSQL it is a query); a lost
+        lock stops supervising within that time, and claims stay compare-and-set meanwhile."""
         assert self.store_lock is not None
+        if time.monotonic() - self._lock_checked < LOCK_CHECK_S:
+            return True
+        self._lock_checked = time.monotonic()
         try:
             return self.store_lock.still_held()
         except Exception:

@@ -324,6 +324,8 @@ def test_of_five_simultaneous_resets_exactly_one_is_accepted(served: tuple[str, 
     responses = _at_once(url, job["id"], ["reset"] * 5)
     codes = sorted(r.status_code for r in responses)
     assert codes == [200, 409, 409, 409, 409], [r.text for r in responses]
+    accepted = next(r for r in responses if r.status_code == 200).json()
+    assert accepted["reset_requested_by"] == "olive"  # the dashboard holds its buttons meanwhile
     for refused in (r for r in responses if r.status_code == 409):
         assert "being reset" in refused.json()["detail"] or "is running" in refused.json()["detail"]
     done = api.wait(job["id"], "succeeded")

@@ -121,15 +121,18 @@ export function jobActions(job, { onDone = () => {}, onError = () => {} } = {}) 
     const waiting = current.state === "needs_attention";
     reset.hidden = current.kind !== "scrape" || !waiting;
     abort.hidden = TERMINAL.has(current.state);
-    reset.disabled = !canWrite() || !waiting;
-    abort.disabled = !canWrite() || Boolean(current.abort_requested_by);
+    const resetting = waiting && Boolean(current.reset_requested_by);
+    reset.disabled = !canWrite() || !waiting || resetting || Boolean(current.abort_requested_by);
+    abort.disabled = !canWrite() || Boolean(current.abort_requested_by) || resetting;
     note.textContent = TERMINAL.has(current.state)
       ? ""
       : !canWrite()
         ? "Viewing only: sign in with an operator token to reset or abort."
         : current.abort_requested_by
           ? `Abort requested by ${current.abort_requested_by}; stopping…`
-          : "";
+          : resetting
+            ? `Reset requested by ${current.reset_requested_by}; the robot re-homes and resumes…`
+            : "";
   }
   const unsubscribe = onUserChange(() => update(current));
   update(job);
