@@ -56,12 +56,21 @@ def run_scrape_job(run_dir: Path, params: dict[str, Any], sink: Sink, report: Re
             sink(message("metrics", record={k: v for k, v in msg.items() if k not in ("v", "type")}))
 
     scrape = ScrapeParams.model_validate(params)
-    with run_telemetry(scrape, run_dir, name=f"scrape {run_dir.name}", recording_id=run_dir.name) as telemetry:
-        summary = run_scrape(scrape, out_dir=run_dir, sink=recording_sink, commands=commands, telemetry=telemetry)
-        compact = {k: v for k, v in summary.items() if k not in ("per_pass", "events", "params")}
-        outcome = {"state": summary["state"], "reason": summary["reason"], "result": compact}
-        telemetry.finish_recording()  # a job reported done has its recording.rrd complete
-        report(outcome)  # the run's end is known now; closing its live views below takes seconds
+    try:
+        with run_telemetry(scrape, run_dir, name=f"scrape {run_dir.name}", recording_id=run_dir.name) as telemetry:
+            summary = run_scrape(scrape, out_dir=run_dir, sink=recording_sink, commands=commands, telemetry=telemetry)
+            compact = {k: v for k, v in summary.items() if k not in ("per_pass", "events", "params")}
+            outcome = {"state": summary["state"], "reason": summary["reason"], "result": compact}
+            telemetry.finish_recording()  # a job reported done has its recording.rrd complete
+            report(outcome)  # the run's end is known now; closing its live views below takes seconds
+    except Exception as err:
+        # An abort that arrived while the run was starting (the escalation's SIGTERM reaches the
+        # telemetry processes too) ends it as the operator asked, not as a failure of its own.
+        aborts = [command for command in commands.poll() if command["cmd"] == "abort"]
+        if not aborts:
+            raise
+        reason = f"aborted by {aborts[0].get('by')} while it was starting ({type(err).__name__}: {err})"
+        return {"state": "aborted", "reason": reason, "result": None}
     return outcome
 
 
