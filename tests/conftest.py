@@ -32,3 +32,12 @@ def run_scripted(env, seed: int, max_steps: int = 50):
         if terminated or truncated:
             break
     return trace
+
+
+@pytest.fixture(scope="session")
+def playwright():
+    """One Playwright for the whole session: its sync API refuses a second one while one runs, and
+    the dashboard's, the viewers' and the API docs' browsers live side by side."""
+    sync_api = pytest.importorskip("playwright.sync_api")
+    with sync_api.sync_playwright() as running:
+        yield running

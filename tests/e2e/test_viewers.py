@@ -17,7 +17,7 @@ import httpx
 import pytest
 
 from server.telemetry import RERUN_VIEWER_PATH, free_port
-from tests.e2e.conftest import CHROMIUM, CHROMIUM_ARGS, SCREENSHOTS, playwright_api
+from tests.e2e.conftest import CHROMIUM, CHROMIUM_ARGS, SCREENSHOTS
 from tests.server.conftest import SMALL_SCRAPE, STUCK_SCRAPE, Api, kill_leftover_workers, make_settings
 from tests.server.test_openapi_fuzz import serving
 
@@ -54,13 +54,12 @@ def service(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Api]:
 
 
 @pytest.fixture(scope="module")
-def webgl_browser() -> Iterator[Any]:
+def webgl_browser(playwright: Any) -> Iterator[Any]:
     if not Path(CHROMIUM).exists():
         pytest.skip("no chromium: install Debian's chromium (.ci/run does)")
-    with playwright_api.sync_playwright() as playwright:
-        browser = playwright.chromium.launch(executable_path=CHROMIUM, args=WEBGL_ARGS)
-        yield browser
-        browser.close()
+    browser = playwright.chromium.launch(executable_path=CHROMIUM, args=WEBGL_ARGS)
+    yield browser
+    browser.close()
 
 
 @dataclass
