@@ -431,7 +431,7 @@ def test_a_standby_that_takes_over_starts_the_live_viewer_the_old_one_held(tmp_p
         second = ServiceProcess(data_dir, tmp_path / "second.log", database_url, **viewer).start()
         standby = second.health()
         assert standby["supervisor"] == "standby" and standby["rerun_viewer"] == "down"
-        assert any("already in use" in p for p in standby["problems"]), standby
+        assert standby["status"] == "ok", standby  # by design: the active service's viewer serves live runs
         first.kill()
         health = _wait_for(
             lambda: (h := second.health())["supervisor"] == "active" and h["rerun_viewer"] == "up" and h,

@@ -16,7 +16,9 @@ async def health(request: Request, settings: SettingsDep, supervisor: Supervisor
     state = supervisor.health()
     viewer = request.app.state.viewers.status
     problems = list(state.problems)
-    if viewer["rerun"] == "down":
+    # A standby's viewer is down by design while the active service's holds the ports: it starts
+    # its own when it takes over (Supervisor.upkeep).
+    if viewer["rerun"] == "down" and state.role != "standby":
         problems.append(f"the live Rerun viewer is down: {viewer['reason']}; recordings are still written")
     return Health(
         status="degraded" if problems else "ok",
