@@ -154,3 +154,11 @@ def test_who_acted_is_recorded(service: Api) -> None:
         "role": "viewer",
         "can_write": False,
     }
+
+
+def test_half_written_files_are_not_listed(service: Api) -> None:
+    job = service.wait(service.submit("scrape", SMALL_SCRAPE)["id"], "succeeded")
+    run_dir = service.settings.jobs_dir.resolve() / job["id"]
+    (run_dir / ".worker.abc123.tmp").write_text("12345:67890")  # an atomic write caught midway
+    listed = {f["path"] for f in service.client.get(f"/api/jobs/{job['id']}/files").json()}
+    assert "summary.json" in listed and not any(name.startswith(".") for name in listed), listed

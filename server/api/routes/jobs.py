@@ -171,7 +171,8 @@ def read_files(session: SessionDep, _: ViewerDep, job_id: str) -> list[JobFile]:
     if root.is_dir():
         for path in sorted(root.rglob("*")):
             relative = path.relative_to(root).as_posix()
-            if not path.is_file() or path.is_symlink() or relative in channel.INTERNAL_FILES or path.name == "STOP":
+            internal = relative in channel.INTERNAL_FILES or path.name == "STOP"
+            if not path.is_file() or path.is_symlink() or internal or path.name.startswith("."):  # .x: half-written
                 continue
             stat = path.stat()
             files.append(
