@@ -66,11 +66,16 @@ def service(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Service]:
         kill_leftover_workers(settings)
 
 
-@pytest.fixture(scope="session")
-def browser(playwright: Any) -> Iterator[Any]:
+def launch_chromium(playwright: Any, args: list[str]) -> Any:
+    """Debian's Chromium, from the session's one Playwright (skips the test where it is missing)."""
     if not Path(CHROMIUM).exists():
         pytest.skip("no chromium: install Debian's chromium (.ci/run does)")
-    browser = playwright.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
+    return playwright.chromium.launch(executable_path=CHROMIUM, args=args)
+
+
+@pytest.fixture(scope="session")
+def browser(playwright: Any) -> Iterator[Any]:
+    browser = launch_chromium(playwright, CHROMIUM_ARGS)
     yield browser
     browser.close()
 

@@ -9,7 +9,6 @@ import io
 import time
 from collections.abc import Iterator
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Any
 from urllib.parse import urlsplit
 
@@ -17,7 +16,7 @@ import httpx
 import pytest
 
 from server.telemetry import RERUN_VIEWER_PATH, free_port
-from tests.e2e.conftest import CHROMIUM, CHROMIUM_ARGS, SCREENSHOTS
+from tests.e2e.conftest import CHROMIUM_ARGS, SCREENSHOTS, launch_chromium
 from tests.server.conftest import SMALL_SCRAPE, STUCK_SCRAPE, Api, kill_leftover_workers, make_settings
 from tests.server.test_openapi_fuzz import serving
 
@@ -55,9 +54,7 @@ def service(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Api]:
 
 @pytest.fixture(scope="module")
 def webgl_browser(playwright: Any) -> Iterator[Any]:
-    if not Path(CHROMIUM).exists():
-        pytest.skip("no chromium: install Debian's chromium (.ci/run does)")
-    browser = playwright.chromium.launch(executable_path=CHROMIUM, args=WEBGL_ARGS)
+    browser = launch_chromium(playwright, WEBGL_ARGS)
     yield browser
     browser.close()
 

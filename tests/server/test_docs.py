@@ -15,7 +15,7 @@ import pytest
 from playwright.sync_api import expect
 
 from server.telemetry import free_port
-from tests.e2e.conftest import CHROMIUM, CHROMIUM_ARGS
+from tests.e2e.conftest import CHROMIUM_ARGS, launch_chromium
 from tests.server.conftest import Api, kill_leftover_workers, make_settings
 from tests.server.test_openapi_fuzz import serving
 
@@ -86,9 +86,7 @@ def service_url(tmp_path_factory: pytest.TempPathFactory) -> Iterator[str]:
 
 @pytest.fixture(scope="module")
 def chromium(playwright: Any) -> Iterator[Any]:
-    if not Path(CHROMIUM).exists():
-        pytest.skip("no chromium: install Debian's chromium (.ci/run does)")
-    browser = playwright.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
+    browser = launch_chromium(playwright, CHROMIUM_ARGS)
     yield browser
     browser.close()
 
