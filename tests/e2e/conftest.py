@@ -82,8 +82,13 @@ def browser(playwright: Any) -> Iterator[Any]:
 
 @pytest.fixture
 def page(browser: Any, service: Service) -> Iterator[Any]:
-    """A fresh tab (no token: not signed in) on a laptop-sized window; JavaScript errors fail the test."""
-    context = browser.new_context(base_url=service.url, viewport={"width": 1280, "height": 900})
+    yield from dashboard_tab(browser, service.url)
+
+
+def dashboard_tab(browser: Any, url: str) -> Iterator[Any]:
+    """A fresh tab (no token: not signed in) on a laptop-sized window; JavaScript errors and
+    whatever the Content-Security-Policy blocks fail the test."""
+    context = browser.new_context(base_url=url, viewport={"width": 1280, "height": 900})
     context.set_default_timeout(15_000)
     errors: list[str] = []
     watch_content_security_policy(context, errors)

@@ -15,7 +15,7 @@ import pytest
 from playwright.sync_api import expect
 
 from server.telemetry import free_port
-from tests.e2e.conftest import watch_content_security_policy
+from tests.e2e.conftest import dashboard_tab
 from tests.server.conftest import STUCK_SCRAPE, TOKENS, auth, kill_leftover_workers, make_settings
 from tests.server.test_openapi_fuzz import serving
 
@@ -35,15 +35,7 @@ def closed_url(tmp_path_factory: pytest.TempPathFactory) -> Iterator[str]:
 
 @pytest.fixture
 def closed_page(browser: Any, closed_url: str) -> Iterator[Any]:
-    context = browser.new_context(base_url=closed_url, viewport={"width": 1280, "height": 900})
-    context.set_default_timeout(15_000)
-    errors: list[str] = []
-    watch_content_security_policy(context, errors)
-    page = context.new_page()
-    page.on("pageerror", lambda err: errors.append(str(err)))
-    yield page
-    context.close()
-    assert not errors, f"JavaScript errors on the page: {errors}"
+    yield from dashboard_tab(browser, closed_url)
 
 
 def test_live_streams_work_without_a_token_in_any_url(closed_page: Any, closed_url: str) -> None:
