@@ -231,7 +231,7 @@ class LiveViewers:
             _stop(process)
             return f"it {problem} (see {self.settings.data_dir / 'rerun.log'})"
         self.rerun = process
-        self.processes.record("rerun", process.pid)
+        self.processes.record("rerun", process.pid, command)
         return None
 
     def _port_holder(self, port: int) -> str | None:
@@ -332,7 +332,7 @@ class LiveViewers:
             )
         finally:
             log.close()
-        self.processes.record(f"replay-{job.id}", process.pid)
+        self.processes.record(f"replay-{job.id}", process.pid, process.args)
         replay = self._replays[job.id] = _Replay(process, port, time.monotonic())
         return replay
 

@@ -105,9 +105,14 @@ class ProcessRecords:
     def close(self) -> None:
         ProcessRecords._open.discard(self.token)
 
-    def record(self, name: str, pid: int) -> None:
-        """Write the pid file ``name`` for our child ``pid`` (once it runs its own command)."""
-        me, child = Identity.of(os.getpid()), Identity.of(pid)
+    def record(self, name: str, pid: int, command: list[str]) -> None:
+        """Write the pid file ``name`` for our child ``pid``, which runs ``command``.
+
+        ``Popen`` returns as the child's exec closes its descriptors, a moment before the kernel
+        sets the new command line (it reads empty meanwhile): wait for it, or a next start would
+        not recognise the process by its record and leave it running.
+        """
+        me, child = Identity.of(os.getpid()), _running(pid, command)
         if me is None or child is None:
             return
         record = {"name": name, "process": asdict(child), "owner": asdict(me), "token": self.token}
@@ -158,6 +163,14 @@ class ProcessRecords:
         if owner.pid == os.getpid():
             return token != self.token and token in ProcessRecords._open
         return owner.recognised()
+
+
+def _running(pid: int, command: list[str], timeout_s: float = 5.0) -> Identity | None:
+    """``pid`` once its command line reads ``command`` (or as it is after ``timeout_s``)."""
+    deadline = time.monotonic() + timeout_s
+    while (found := Identity.of(pid)) is not None and found.cmdline != command and time.monotonic() < deadline:
+        time.sleep(0.005)
+    return found
 
 
 def _read(path: Path) -> tuple[str, Identity, Identity, str] | None:

@@ -7,6 +7,8 @@ import json
 import os
 import signal
 import socket
+import subprocess
+import sys
 import time
 from collections.abc import Iterator
 from pathlib import Path
@@ -17,7 +19,7 @@ import pytest
 
 from server.settings import Settings
 from server.telemetry import RERUN_VIEWER_PATH, LiveViewers, free_port
-from server.viewer_processes import Identity, holders, terminate
+from server.viewer_processes import Identity, ProcessRecords, holders, terminate
 from tests.server.conftest import TOKEN_SETTING, auth, kill_leftover_workers
 from tests.server.processes import ServiceProcess
 
@@ -221,3 +223,25 @@ def test_a_port_held_by_another_program_is_named_and_the_viewer_not_started(tmp_
     off = LiveViewers(Settings(data_dir=tmp_path / "data", api_tokens=TOKEN_SETTING, rerun_viewer=False))
     off.start()
     assert off.status["rerun"] == "off"
+
+
+def test_a_process_recorded_the_moment_it_is_started_is_recognised_by_its_record(tmp_path: Path) -> None:
+    """``Popen`` returns a moment before the child's command line is set; recorded then, the pid
+    file named an empty command, and a next start left that process running (seen in CI)."""
+    records = ProcessRecords(tmp_path / "processes")
+    records.open()
+    try:
+        for attempt in range(100):
+            command = [sys.executable, "-c", "import time; time.sleep(30)", str(attempt)]
+            child = subprocess.Popen(command, start_new_session=True)
+            try:
+                records.record("replay", child.pid, command)
+                (path,) = (tmp_path / "processes").glob("replay.*.json")
+                recorded = Identity(**json.loads(path.read_text())["process"])
+                assert recorded.cmdline == command and recorded.recognised(), f"attempt {attempt}: {recorded}"
+            finally:
+                child.kill()
+                child.wait()
+                records.forget("replay")
+    finally:
+        records.close()
