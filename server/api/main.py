@@ -1,9 +1,10 @@
 from fastapi import APIRouter
 
-from server.api.routes import health, jobs, session, training, viewer
+from server.api.routes import health, jobs, schemas, session, training, viewer
 
 api_router = APIRouter(prefix="/api")
 api_router.include_router(health.router)
+api_router.include_router(schemas.router)
 api_router.include_router(session.router)
 api_router.include_router(jobs.router)
 api_router.include_router(jobs.stream_router)
