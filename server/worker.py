@@ -21,7 +21,8 @@ from typing import Any
 from server.jobs import channel
 from workflows.files import atomic_write_text
 from workflows.jobs import RUNNERS, Stopped
-from workflows.scraping.protocol import CommandQueue, message
+from workflows.messages import ResultMessage
+from workflows.protocols import CommandQueue
 
 logger = logging.getLogger("scrapelab.worker")
 
@@ -62,7 +63,7 @@ def main(argv: list[str]) -> int:
         if reported:
             return
         outcome["duration_s"] = round(time.time() - started, 3)
-        sink(message("result", summary=outcome.get("result"), state=outcome["state"], reason=outcome["reason"]))
+        sink(ResultMessage(state=outcome["state"], reason=outcome["reason"], summary=outcome.get("result")))
         atomic_write_text(run_dir / channel.EXIT, json.dumps(outcome, indent=2, default=str))
         reported.append(outcome)
 

@@ -18,7 +18,8 @@ from types import FrameType
 from typing import Any
 
 from workflows.files import read_jsonl
-from workflows.scraping.protocol import CommandQueue, Sink, message
+from workflows.messages import Message, MetricsMessage, ProgressMessage, to_wire
+from workflows.protocols import CommandQueue, Sink
 
 
 class Stopped(Exception):
@@ -41,10 +42,11 @@ def run_scrape_job(
     signal.signal(signal.SIGTERM, on_sigterm)
     signal.signal(signal.SIGINT, on_sigterm)
 
-    def recording_sink(msg: dict[str, Any]) -> None:
+    def recording_sink(msg: Message) -> None:
         sink(msg)
-        if msg["type"] == "progress":  # after each pass: the run's metrics over time
-            sink(message("metrics", record={k: v for k, v in msg.items() if k not in ("v", "type")}))
+        if isinstance(msg, ProgressMessage):  # after each pass: the run's metrics over time
+            record = {k: v for k, v in to_wire(msg).items() if k not in ("v", "type")}
+            sink(MetricsMessage(record=record))
 
     scrape = ScrapeParams.model_validate(params)
     try:
@@ -147,14 +149,14 @@ class TrainingWatcher(threading.Thread):
         for name, directory in self._dirs().items():
             records = read_jsonl(directory / "metrics.jsonl")
             for record in records[self._seen.get(name, 0) :]:
-                self.sink(message("metrics", record=record, **({"seed": name} if name else {})))
+                self.sink(MetricsMessage(record=record, seed=name or None))
             self._seen[name] = len(records)
             try:
                 per_seed[name] = json.loads((directory / "progress.json").read_text())
             except (FileNotFoundError, json.JSONDecodeError):
                 continue
         if per_seed:
-            self.sink(message("progress", **combine_progress(per_seed, len(self._dirs()))))
+            self.sink(ProgressMessage.model_validate(combine_progress(per_seed, len(self._dirs()))))
 
 
 def combine_progress(per_seed: dict[str, dict[str, Any]], seeds: int) -> dict[str, Any]:
