@@ -29,7 +29,7 @@ from server.jobs.supervisor import JobNotFound, StoreUnavailable, Supervisor
 from server.models import Job
 from server.schemas import JobPublic
 from server.settings import Settings
-from server.telemetry import LiveViewers
+from server.telemetry import LiveViewers, finalize_recording
 
 logger = logging.getLogger("scrapelab.server")
 
@@ -60,10 +60,11 @@ def create_app(settings: Settings | None = None, executor: Executor | None = Non
             executor or LocalProcessExecutor(),
             app.state.broadcaster,
             snapshot,
-            viewers,
+            viewers.worker_env,
             lock=store_lock(engine, me),
             me=me,
             upkeep=viewers.keep_up,
+            check_recording=finalize_recording,
         )
         app.state.supervisor.start()
         # What start-up loaded (pydantic models, the workflows' modules) lives as long as the service:

@@ -321,9 +321,10 @@ class LiveViewers:
         port = free_port()
         command = [sys.executable, "-m", "server.replay", job.run_dir, "--host", self.settings.host]
         log = open(Path(job.run_dir) / "replay.log", "ab")  # noqa: SIM115  (the child holds it)
+        command += ["--port", str(port), "--until-stdin-closes"]
         try:
             process = subprocess.Popen(
-                [*command, "--port", str(port), "--until-stdin-closes"],
+                command,
                 stdin=subprocess.PIPE,
                 stdout=log,
                 stderr=subprocess.STDOUT,
@@ -332,7 +333,7 @@ class LiveViewers:
             )
         finally:
             log.close()
-        self.processes.record(f"replay-{job.id}", process.pid, process.args)
+        self.processes.record(f"replay-{job.id}", process.pid, command)
         replay = self._replays[job.id] = _Replay(process, port, time.monotonic())
         return replay
 

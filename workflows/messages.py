@@ -71,6 +71,7 @@ class EventKind(StrEnum):
     reset_requested = "reset_requested"
     reset_failed = "reset_failed"
     recording = "recording"
+    unreadable_message = "unreadable_message"
 
 
 SEVERITY: dict[EventKind, Severity] = {
@@ -99,6 +100,7 @@ SEVERITY: dict[EventKind, Severity] = {
     EventKind.reset_requested: Severity.warning,
     EventKind.reset_failed: Severity.error,
     EventKind.recording: Severity.warning,
+    EventKind.unreadable_message: Severity.warning,
 }
 
 

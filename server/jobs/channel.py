@@ -3,9 +3,10 @@
 They outlive both processes, which is what lets a restarted service re-attach to a running job:
 
 - ``job.json``       the job, as the worker runs it (written by the service before launch)
-- ``messages.jsonl`` worker -> service: the protocol messages of workflows/scraping/protocol.py
-  (state, event, progress, telemetry, metrics, result), one JSON object a line
-- ``commands.jsonl`` service -> worker: ``{"cmd": "abort" | "reset", "by": ...}``, appended
+- ``messages.jsonl`` worker -> service: the run's messages (workflows/messages.py: state, event,
+  progress, telemetry, metrics, result), one JSON object a line
+- ``commands.jsonl`` service -> worker: its commands (``{"v": 2, "cmd": "abort" | "reset", "by": ...}``),
+  appended
 - ``heartbeat``      touched by the worker every second
 - ``exit.json``      the worker's own record of how it ended (state, reason, result)
 - ``worker.log``     the worker's stdout and stderr
@@ -15,7 +16,7 @@ They outlive both processes, which is what lets a restarted service re-attach to
 
 from __future__ import annotations
 
-import json
+import logging
 import os
 import shutil
 import threading
@@ -23,8 +24,17 @@ import time
 from pathlib import Path
 from typing import Any
 
-from workflows.scraping.protocol import CommandQueue, parse_command
-from workflows.training.artifacts import atomic_write_text
+from workflows.files import (
+    JsonLinesTail,
+    JsonLinesWriter,
+    append_jsonl,
+    atomic_write_json,
+    atomic_write_text,
+    read_json,
+    read_jsonl_from,
+)
+from workflows.messages import Command, Message, TelemetryMessage, parse_command, to_wire
+from workflows.protocols import CommandQueue
 
 JOB_FILE = "job.json"
 MESSAGES = "messages.jsonl"
@@ -35,13 +45,15 @@ LOG = "worker.log"
 WORKER_ID = "worker.id"
 INTERNAL_FILES = frozenset({JOB_FILE, COMMANDS, HEARTBEAT, EXIT, WORKER_ID})
 
+logger = logging.getLogger("scrapelab.channel")
+
 
 def write_job_file(run_dir: Path, job_id: str, kind: str, params: dict[str, Any]) -> None:
     """Write ``job.json`` whole, or raise OSError (a full disk: ENOSPC) leaving no directory it made."""
     made = not run_dir.exists()
     try:
         run_dir.mkdir(parents=True, exist_ok=True)
-        atomic_write_text(run_dir / JOB_FILE, json.dumps({"id": job_id, "kind": kind, "params": params}, indent=2))
+        atomic_write_json(run_dir / JOB_FILE, {"id": job_id, "kind": kind, "params": params})
     except OSError:
         if made:
             shutil.rmtree(run_dir, ignore_errors=True)
@@ -49,38 +61,14 @@ def write_job_file(run_dir: Path, job_id: str, kind: str, params: dict[str, Any]
 
 
 def read_messages(run_dir: Path, offset: int) -> tuple[list[dict[str, Any]], int]:
-    """Complete lines of ``messages.jsonl`` from byte ``offset``; returns them and the new offset.
-
-    A line still being written (no newline yet) is left for the next read.
-    """
-    path = run_dir / MESSAGES
-    try:
-        with open(path, "rb") as handle:
-            handle.seek(offset)
-            chunk = handle.read()
-    except FileNotFoundError:
-        return [], offset
-    end = chunk.rfind(b"\n")
-    if end < 0:
-        return [], offset
-    messages = []
-    for line in chunk[: end + 1].splitlines():
-        try:
-            item = json.loads(line)
-        except json.JSONDecodeError:
-            continue  # a torn line from a killed worker: nothing after it is lost
-        if isinstance(item, dict):
-            messages.append(item)
-    return messages, offset + end + 1
+    """Complete lines of ``messages.jsonl`` from byte ``offset`` (wire dicts); returns them and the
+    new offset. A line still being written (no newline yet) is left for the next read."""
+    return read_jsonl_from(run_dir / MESSAGES, offset)
 
 
-def send_command(run_dir: Path, cmd: str, by: str | None) -> None:
-    line = json.dumps({"cmd": cmd, "by": by}) + "\n"
-    fd = os.open(run_dir / COMMANDS, os.O_WRONLY | os.O_CREAT | os.O_APPEND, 0o644)
-    try:
-        os.write(fd, line.encode())  # one write of a short line with O_APPEND: never interleaved
-    finally:
-        os.close(fd)
+def send_command(run_dir: Path, command: Command) -> None:
+    """Append ``command`` to ``commands.jsonl`` (one write of a whole line: never interleaved)."""
+    append_jsonl(run_dir / COMMANDS, to_wire(command))
 
 
 def heartbeat_age(run_dir: Path) -> float | None:
@@ -101,69 +89,80 @@ def read_worker_id(run_dir: Path) -> str | None:
         return None
 
 
+def write_exit(run_dir: Path, outcome: dict[str, Any]) -> None:
+    atomic_write_json(run_dir / EXIT, outcome)
+
+
 def read_exit(run_dir: Path) -> dict[str, Any] | None:
-    try:
-        data = json.loads((run_dir / EXIT).read_text())
-    except (FileNotFoundError, json.JSONDecodeError):
-        return None
+    data = read_json(run_dir / EXIT)
     return data if isinstance(data, dict) else None
 
 
+def log_tail(run_dir: Path, lines: int = 1, limit: int = 300) -> str:
+    """The last ``lines`` non-blank lines of the worker's output (at most ``limit`` characters)."""
+    try:
+        with open(run_dir / LOG, "rb") as handle:
+            handle.seek(0, os.SEEK_END)
+            handle.seek(max(0, handle.tell() - 4096))
+            found = [line for line in handle.read().decode(errors="replace").splitlines() if line.strip()]
+    except FileNotFoundError:
+        return ""
+    return " | ".join(found[-lines:])[-limit:] if found else ""
+
+
 class MessageWriter:
-    """The worker's end of ``messages.jsonl``: thread-safe, each line flushed as it is written.
+    """The worker's end of ``messages.jsonl``: a :class:`~workflows.protocols.Sink`, thread-safe,
+    each line written whole as it comes.
 
     Telemetry frames are thinned to at most ``telemetry_hz`` per second of wall-clock: a simulated
     run goes 15x faster than real time, and a viewer needs no more than a screen shows.
     """
 
     def __init__(self, run_dir: Path, telemetry_hz: float = 30.0) -> None:
-        self._file = open(run_dir / MESSAGES, "a", buffering=1)  # noqa: SIM115  (open for the worker's life)
+        self._file = JsonLinesWriter(run_dir / MESSAGES)
         self._lock = threading.Lock()
         self._min_period = 1.0 / telemetry_hz
         self._last_telemetry = float("-inf")
 
-    def __call__(self, msg: dict[str, Any]) -> None:
-        if msg.get("type") == "telemetry":
-            now = time.monotonic()
-            if now - self._last_telemetry < self._min_period:
-                return
-            self._last_telemetry = now
-        line = json.dumps(msg, default=str) + "\n"
-        with self._lock:
-            self._file.write(line)
-            self._file.flush()
+    def __call__(self, msg: Message, /) -> None:
+        if isinstance(msg, TelemetryMessage):
+            with self._lock:
+                now = time.monotonic()
+                if now - self._last_telemetry < self._min_period:
+                    return
+                self._last_telemetry = now
+        self._file.write(to_wire(msg))
 
     def close(self) -> None:
-        with self._lock:
-            self._file.close()
+        self._file.close()
 
 
 class CommandFileReader(threading.Thread):
-    """The worker's end of ``commands.jsonl``: new lines go into a CommandQueue."""
+    """The worker's end of ``commands.jsonl``: new complete lines go into a CommandQueue, in order;
+    a line that is not a command is logged and skipped."""
 
     def __init__(self, run_dir: Path, commands: CommandQueue, period_s: float = 0.1) -> None:
         super().__init__(name="job-commands", daemon=True)
-        self.path = run_dir / COMMANDS
         self.commands = commands
         self.period_s = period_s
-        self._offset = 0
+        self._tail = JsonLinesTail(run_dir / COMMANDS)
+
+    def read(self) -> int:
+        """Take the commands appended since the last read; how many."""
+        taken = 0
+        for line in self._tail.read():
+            try:
+                command = parse_command(line)
+            except ValueError as err:
+                logger.warning("%s: %s: skipped", self._tail.path, err)
+                continue
+            self.commands.put_command(command)
+            taken += 1
+        return taken
 
     def run(self) -> None:
         while True:
-            try:
-                with open(self.path, "rb") as handle:
-                    handle.seek(self._offset)
-                    chunk = handle.read()
-            except FileNotFoundError:
-                chunk = b""
-            end = chunk.rfind(b"\n")
-            if end >= 0:
-                self._offset += end + 1
-                for line in chunk[: end + 1].decode().splitlines():
-                    try:
-                        self.commands.put_command(parse_command(line))
-                    except ValueError:
-                        continue
+            self.read()
             time.sleep(self.period_s)
 
 

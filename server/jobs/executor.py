@@ -1,8 +1,10 @@
 """Where workers run, behind a small interface: local OS processes today.
 
-An ``Executor`` launches a worker for a job directory and re-attaches to one after a restart of
-the service; a ``WorkerHandle`` says whether it still runs and delivers signals to it. A later
-executor (Ray, a batch system) implements the same two protocols and nothing above them changes.
+An ``Executor`` launches a worker for a job directory, re-attaches to one after a restart of the
+service, and supplies the job's ``Transport`` (transport.py: how the supervisor reads the worker's
+messages and sends it commands); a ``WorkerHandle`` says whether it still runs and delivers signals
+to it. A later executor (Ray, a batch system) implements the same protocols and nothing above them
+changes.
 """
 
 from __future__ import annotations
@@ -17,6 +19,7 @@ from pathlib import Path
 from typing import Protocol
 
 from server.jobs import channel
+from server.jobs.transport import JobDirectory, Transport
 
 
 @dataclass(frozen=True)
@@ -52,6 +55,10 @@ class Executor(Protocol):
 
     def attach(self, worker_id: str, run_dir: Path) -> WorkerHandle | None:
         """The handle of a worker started by an earlier life of the service, or None if it is gone."""
+        ...
+
+    def transport(self, run_dir: Path) -> Transport:
+        """The link to the job's worker (its messages, heartbeat, exit record; its commands)."""
         ...
 
 
@@ -121,6 +128,9 @@ class LocalProcessExecutor:
     process of the job (an experiment's seeds too) and a service restart reaches none."""
 
     name = "local"
+
+    def transport(self, run_dir: Path) -> Transport:
+        return JobDirectory(run_dir)
 
     def launch(self, job_id: str, run_dir: Path, env: dict[str, str]) -> WorkerHandle:
         log = open(run_dir / channel.LOG, "ab")  # noqa: SIM115  (the child holds it; we close our copy)

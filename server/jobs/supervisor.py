@@ -15,8 +15,10 @@ Three rules keep it from losing a job or starting one twice:
   compare-and-set (``Job.version``): of two writers, one wins and the other re-reads. A service
   that cannot take the lock stands by, serving the API, and takes over when the lock comes free.
 
-Requests from the API (abort, reset) are records in the store and files in the job's directory,
-never calls into this thread's memory, so a standby service serves them as well as the active one.
+Requests from the API (abort, reset) are records in the store and commands through the job's
+transport (transport.py: today the files of its directory), never calls into this thread's memory,
+so a standby service serves them as well as the active one. What the service around it provides
+(the live viewer's address for a worker, the check of a finished job's recording) is given to it.
 """
 
 from __future__ import annotations
@@ -39,15 +41,25 @@ from sqlalchemy.exc import SQLAlchemyError
 from sqlalchemy.orm import Session, sessionmaker
 from sqlalchemy.orm.exc import StaleDataError
 
-from server.jobs import channel
 from server.jobs.broadcast import ALL_JOBS, Broadcaster
 from server.jobs.executor import Executor, ExitStatus, WorkerHandle
 from server.jobs.lock import StoreLock
 from server.jobs.states import ACTIVE, TERMINAL, IllegalTransition, JobState
 from server.jobs.store import add_event, transition
+from server.jobs.transport import Transport
 from server.models import Job, utcnow
 from server.settings import Settings
-from server.telemetry import LiveViewers, finalize_recording
+from workflows.messages import (
+    Command,
+    CommandName,
+    EventMessage,
+    Message,
+    ProgressMessage,
+    ResultMessage,
+    StateMessage,
+    parse_message,
+    to_wire,
+)
 
 logger = logging.getLogger("scrapelab.supervisor")
 
@@ -119,12 +131,14 @@ class Supervisor:
         executor: Executor,
         broadcaster: Broadcaster,
         snapshot: Callable[[Job], dict[str, Any]],
-        viewers: LiveViewers | None = None,
+        worker_env: Callable[[Job], dict[str, str]] | None = None,
         lock: StoreLock | None = None,
         me: str = "this service",
         upkeep: Callable[[], None] | None = None,
+        check_recording: Callable[[Path], str | None] | None = None,
     ) -> None:
-        self.viewers = viewers
+        self.worker_env = worker_env  # what a job's worker is told besides its job (the live viewer's address)
+        self.check_recording = check_recording  # a finished job's recording, repaired if cut: a note, or None
         self.settings = settings
         self.sessions = sessions
         self.executor = executor
@@ -143,6 +157,7 @@ class Supervisor:
         self._written: dict[str, float] = {}
         self._linger: dict[str, int] = {}  # ended jobs whose worker still runs: signals sent so far
         self._troubles: dict[str, _JobTrouble] = {}
+        self._unreadable: dict[str, set[str]] = {}  # per job: why messages were skipped (recorded once)
         # Recordings checked (and repaired) off this thread: `rerun rrd verify` takes a fraction of a second.
         self._recording_checks = ThreadPoolExecutor(1, thread_name_prefix="recording-check")
         self._recording_notes: dict[str, Future[str | None]] = {}
@@ -226,7 +241,7 @@ class Supervisor:
         with self._lock:
             logger.error("lost the supervisor lock: standing by; workers keep running for whoever takes over")
             self._active = False
-            for table in (self._handles, self._hung, self._offsets, self._progress, self._written, self._linger):
+            for table in self._per_job():
                 table.clear()
 
     def _loop(self) -> None:
@@ -341,7 +356,8 @@ class Supervisor:
             if job is None or JobState(job.state) not in ACTIVE:
                 return
             run_dir = Path(job.run_dir)
-            worker_id = job.worker_id or channel.read_worker_id(run_dir)
+            link = self.executor.transport(run_dir)
+            worker_id = job.worker_id or link.read_worker_id()
             handle = self.executor.attach(worker_id, run_dir) if worker_id else None
             if handle is not None:
                 self._handles[job.id] = handle  # followed from now on, even if this commit fails
@@ -351,7 +367,7 @@ class Supervisor:
                 logger.info("re-attached job %s (worker %s)", job.id, handle.worker_id)
                 return
             drained = self._drain(session, job, final=True)
-            self._finish(session, job, ExitStatus(code=None, known=False), channel.read_exit(run_dir), restart=True)
+            self._finish(session, job, ExitStatus(code=None, known=False), link.read_exit(), restart=True)
             session.commit()
         self._check_recording(job)
         self._forget(job_id)
@@ -366,10 +382,9 @@ class Supervisor:
                 self._forget(job_id)
                 return
             before = job.updated_at
-            run_dir = Path(job.run_dir)
             status = handle.poll()
             ended = JobState(job.state) in TERMINAL
-            record = None if ended else channel.read_exit(run_dir)
+            record = None if ended else self._link(job).read_exit()
             final = status is not None or record is not None
             drained = self._drain(session, job, final=final)
             if handle.worker_id and job.worker_id != handle.worker_id:  # its first record failed to commit
@@ -420,7 +435,7 @@ class Supervisor:
             job = session.get(Job, job_id)
             if job is None or job.state != JobState.queued.value:
                 return
-            env.update(self.viewers.worker_env(job) if self.viewers else {})
+            env.update(self.worker_env(job) if self.worker_env else {})
             transition(session, job, JobState.running, f"claimed by {self.me}: starting its worker")
             session.commit()  # the claim: a compare-and-set, so no other writer starts this job too
             try:
@@ -461,12 +476,9 @@ class Supervisor:
 
         job = self._operator_action(job_id, ask)
         if job.abort_requested_by == by and JobState(job.state) in ACTIVE:
-            run_dir = Path(job.run_dir)
             try:
-                if job.kind == "scrape":
-                    channel.send_command(run_dir, "abort", by)
-                elif job.kind == "train":
-                    (run_dir / "STOP").touch()  # the training loop checks it every step
+                if job.kind in ("scrape", "train"):
+                    self._link(job).send_command(Command(cmd=CommandName.abort, by=by))
             except OSError as err:  # the escalation still stops it: SIGTERM after the grace period
                 logger.warning("job %s: the abort could not reach the run (%s): it will be signalled", job_id, err)
             job = self._settle_if_gone(job)
@@ -492,7 +504,7 @@ class Supervisor:
 
         job = self._operator_action(job_id, ask)
         try:
-            channel.send_command(Path(job.run_dir), "reset", by)
+            self._link(job).send_command(Command(cmd=CommandName.reset, by=by))
         except OSError as err:
             why = err.strerror or str(err)
 
@@ -560,9 +572,13 @@ class Supervisor:
         if drained.written is not None:
             self._written[job_id] = drained.written
 
+    def _per_job(self) -> tuple[dict[str, Any], ...]:
+        """What this process keeps in memory about the jobs it follows."""
+        return (self._handles, self._hung, self._offsets, self._progress, self._written, self._linger, self._unreadable)
+
     def _forget(self, job_id: str) -> None:
-        for table in (self._handles, self._hung, self._offsets, self._progress, self._written, self._linger):
-            table.pop(job_id, None)  # type: ignore[attr-defined]
+        for table in self._per_job():
+            table.pop(job_id, None)
         self._troubles.pop(job_id, None)
 
     def _drain(self, session: Session, job: Job, final: bool = False) -> _Drained:
@@ -574,18 +590,18 @@ class Supervisor:
         progress or telemetry after a restart changes nothing.
         """
         offset = self._offsets.get(job.id, job.messages_offset)
-        messages, offset = channel.read_messages(Path(job.run_dir), offset)
+        lines, offset = self._link(job).read_messages(offset)
+        messages = self._parse(session, job, lines)
         progress = dict(self._progress.get(job.id, job.progress or {}))
         important = final
         for msg in messages:
-            kind = msg.get("type")
-            if kind == "progress":
-                progress.update({k: v for k, v in msg.items() if k not in ("v", "type")})
-            elif kind == "state":
-                progress.update(run_state=str(msg.get("state", "")), run_reason=str(msg.get("reason", "")))
+            if isinstance(msg, ProgressMessage):
+                progress.update({k: v for k, v in to_wire(msg).items() if k not in ("v", "type", "t")})
+            elif isinstance(msg, StateMessage):
+                progress.update(run_state=msg.state, run_reason=msg.reason)
                 self._apply(session, job, msg)
                 important = True
-            elif kind in ("event", "result"):
+            elif isinstance(msg, EventMessage | ResultMessage):
                 self._apply(session, job, msg)
                 important = True
         now = time.monotonic()
@@ -599,25 +615,41 @@ class Supervisor:
                 job.messages_offset = offset
         if important:
             job.updated_at = time.time()
-        return _Drained(messages, offset, progress, written)
+        return _Drained([to_wire(msg) for msg in messages], offset, progress, written)
 
-    def _apply(self, session: Session, job: Job, msg: dict[str, Any]) -> None:
-        kind = msg.get("type")
-        if kind == "state":
-            run_state = str(msg.get("state", ""))
+    def _link(self, job: Job) -> Transport:
+        return self.executor.transport(Path(job.run_dir))
+
+    def _parse(self, session: Session, job: Job, lines: list[dict[str, Any]]) -> list[Message]:
+        """The worker's messages in the vocabulary; one it cannot read (a newer worker, a damaged
+        line) is recorded as an event of the job, once per reason, and skipped."""
+        messages = []
+        for line in lines:
             try:
-                if run_state == JobState.needs_attention.value and job.state == JobState.running.value:
-                    transition(session, job, JobState.needs_attention, str(msg.get("reason", "")))
-                elif run_state not in {s.value for s in TERMINAL} and job.state == JobState.needs_attention.value:
-                    transition(session, job, JobState.running, f"resumed: {run_state}")
+                messages.append(parse_message(line))
+            except ValueError as err:
+                seen = self._unreadable.setdefault(job.id, set())
+                if str(err) not in seen and len(seen) < 20:
+                    seen.add(str(err))
+                    add_event(session, job, "unreadable_message", f"a message from the worker was skipped: {err}")
+        return messages
+
+    def _apply(self, session: Session, job: Job, msg: Message) -> None:
+        if isinstance(msg, StateMessage):
+            try:
+                if msg.state == JobState.needs_attention.value and job.state == JobState.running.value:
+                    transition(session, job, JobState.needs_attention, msg.reason)
+                elif msg.state not in {s.value for s in TERMINAL} and job.state == JobState.needs_attention.value:
+                    transition(session, job, JobState.running, f"resumed: {msg.state}")
                     job.reset_requested_at = job.reset_requested_by = None
             except IllegalTransition:
                 pass  # a late message after the job's end changes nothing
-        elif kind == "event":
-            data = {k: v for k, v in msg.items() if k not in ("v", "type", "t", "kind", "message", "by")}
-            add_event(session, job, str(msg.get("kind", "event")), str(msg.get("message", "")), msg.get("by"), data)
-        elif kind == "result" and "state" in msg:
-            job.result = msg.get("summary")
+        elif isinstance(msg, EventMessage):
+            where = {"region": msg.region, "pass": msg.pass_index, "sim_time": msg.sim_time, "wall_time": msg.wall_time}
+            data = {**{k: v for k, v in where.items() if v is not None}, **msg.data}
+            add_event(session, job, msg.kind.value, msg.message, msg.by, data)
+        elif isinstance(msg, ResultMessage):
+            job.result = msg.summary
 
     def _finish(
         self,
@@ -628,7 +660,6 @@ class Supervisor:
         restart: bool = False,
     ) -> None:
         """End the job: by the worker's own exit record when it left one, else by how it died."""
-        run_dir = Path(job.run_dir)
         if status is not None:
             job.exit_code = status.code
         died = status.describe() if status is not None else "exit status unknown"
@@ -645,7 +676,7 @@ class Supervisor:
             reason = "the worker ended while the service was down and left no exit record (killed?)"
         else:
             state, reason = JobState.failed, f"the worker died ({died}) without finishing"
-            tail = _log_tail(run_dir / channel.LOG)
+            tail = self._link(job).log_tail()
             if tail:
                 reason += f"; last output: {tail}"
         job.reset_requested_at = job.reset_requested_by = None
@@ -654,7 +685,8 @@ class Supervisor:
 
     def _check_recording(self, job: Job) -> None:
         """The worker is gone: a recording it could not close is repaired, or said to be partial."""
-        self._recording_notes[job.id] = self._recording_checks.submit(finalize_recording, Path(job.run_dir))
+        if self.check_recording is not None:
+            self._recording_notes[job.id] = self._recording_checks.submit(self.check_recording, Path(job.run_dir))
 
     def _record_recording_notes(self) -> bool:
         ok = True
@@ -703,7 +735,7 @@ class Supervisor:
             self._linger[job.id] = 2
 
     def _check_heartbeat(self, session: Session, job: Job, handle: WorkerHandle) -> None:
-        age = channel.heartbeat_age(Path(job.run_dir))
+        age = self._link(job).heartbeat_age()
         if age is None:  # not yet written: count from the launch
             age = _seconds_since(job.started_at) if job.started_at else 0.0
         else:
@@ -736,15 +768,3 @@ def _short(err: BaseException, limit: int = 200) -> str:
 
 def _seconds_since(moment: datetime) -> float:
     return (utcnow() - moment).total_seconds()
-
-
-def _log_tail(path: Path, limit: int = 300) -> str:
-    try:
-        with open(path, "rb") as handle:
-            handle.seek(0, os.SEEK_END)
-            size = handle.tell()
-            handle.seek(max(0, size - 4096))
-            lines = [line for line in handle.read().decode(errors="replace").splitlines() if line.strip()]
-    except FileNotFoundError:
-        return ""
-    return lines[-1][-limit:] if lines else ""

@@ -144,14 +144,34 @@ def test_a_job_that_died_while_the_service_was_down_is_marked_failed(settings: S
 
 def test_a_job_that_finished_while_the_service_was_down_keeps_its_result(settings: Settings) -> None:
     from server.jobs import channel
+    from workflows.messages import Command, CommandName
 
     with running_service(settings) as api:
         job = api.submit("scrape", STUCK_SCRAPE)
         api.wait(job["id"], "needs_attention")
         pid = worker_pid(job, settings)
-    channel.send_command(settings.jobs_dir.resolve() / job["id"], "reset", "olive")  # as if by hand
+    channel.send_command(settings.jobs_dir.resolve() / job["id"], Command(cmd=CommandName.reset, by="olive"))  # by hand
     os.waitpid(pid, 0)
     with running_service(settings) as api:
         done = api.job(job["id"])
         assert done["state"] == "succeeded" and done["result"]["passes_done"] == 2
         assert "reset" in _kinds(api, job["id"])  # its messages were read after the restart
+
+
+def test_a_message_the_service_cannot_read_is_recorded_and_the_run_goes_on(service: Api) -> None:
+    """A worker of a newer scrapelab (or a damaged line) says something this service cannot read:
+    the job's events say so, once, and the job carries on to its end."""
+    from workflows.files import append_jsonl
+    from workflows.messages import SCHEMA_VERSION
+
+    job = service.submit("scrape", STUCK_SCRAPE)
+    service.wait(job["id"], "needs_attention")
+    messages = service.settings.jobs_dir.resolve() / job["id"] / "messages.jsonl"
+    newer = {"v": SCHEMA_VERSION + 1, "type": "telemetry", "t": time.time(), "torque": [0.0] * 7}
+    for _ in range(3):
+        append_jsonl(messages, newer)
+    assert service.post(job["id"], "reset").status_code == 200
+    service.wait(job["id"], "succeeded")
+    unreadable = [e for e in service.events(job["id"]) if e["kind"] == "unreadable_message"]
+    assert len(unreadable) == 1, unreadable
+    assert f"schema version {SCHEMA_VERSION + 1}, newer than this scrapelab's {SCHEMA_VERSION}" in unreadable[0]["message"]
