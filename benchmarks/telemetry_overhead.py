@@ -38,11 +38,13 @@ from typing import Any
 import torch
 
 from server.telemetry import free_port
+from workflows.protocols import fan_out
 from workflows.scraping.params import ScrapeParams
 from workflows.scraping.runner import run_scrape
-from workflows.telemetry import fan_out, recorder_for_scrape, view_for_scrape
+from workflows.telemetry import recorder_for_scrape, view_for_scrape
 from workflows.telemetry.job import run_telemetry
-from workflows.telemetry.subprocess_host import SubprocessConsumer
+from workflows.telemetry.scene import ScrapeScene
+from workflows.telemetry.subprocess_host import RECORDER, VIEW, SubprocessConsumer
 
 _GRPC_SERVER = """
 import sys, time
@@ -73,7 +75,7 @@ def run_as_job(params: ScrapeParams, out: Path, grpc_url: str) -> dict[str, Any]
     preview of at most 30 frames a second to the live Rerun stream and the viser view."""
     os.environ.update(SCRAPELAB_RERUN_GRPC=grpc_url, SCRAPELAB_VISER_PORT=str(free_port()))
     start = time.perf_counter()
-    with run_telemetry(params, out, name="benchmark") as sink:
+    with run_telemetry(ScrapeScene.for_run(params), out, name="benchmark") as sink:
         setup = time.perf_counter() - start  # the run starts at once, as in a job's worker
         summary = run_scrape(params, telemetry=sink)
         start = time.perf_counter()
@@ -93,13 +95,14 @@ def run_on(params: ScrapeParams, out: Path, grpc_url: str, hosting: str) -> dict
     recorder: Any
     view: Any
     if hosting == "process":
-        recorder = SubprocessConsumer(recorder_for_scrape, params, out / "recording.rrd", grpc_url=grpc_url)
-        view = SubprocessConsumer(view_for_scrape, params, port=free_port())
+        scene = ScrapeScene.for_run(params)
+        recorder = SubprocessConsumer(RECORDER, out / "recording.rrd", scene=scene, grpc_url=grpc_url)
+        view = SubprocessConsumer(VIEW, scene, port=free_port())
     else:
         recorder = recorder_for_scrape(params, out / "recording.rrd", grpc_url=grpc_url)
         view = view_for_scrape(params, port=free_port())
     setup = time.perf_counter() - start
-    summary = run_scrape(params, telemetry=fan_out(recorder.sink, view.sink))
+    summary = run_scrape(params, telemetry=fan_out([recorder.sink, view.sink]))
     start = time.perf_counter()
     recorder.close()
     view.close()

@@ -22,7 +22,7 @@ from pathlib import Path
 import torch
 
 from workflows.envs.config import START_INSIDE_TOP
-from workflows.training.artifacts import read_jsonl
+from workflows.files import read_jsonl
 from workflows.training.config import build_config
 from workflows.training.envs import make_env
 from workflows.training.trainer import build_model, train

@@ -6,19 +6,21 @@ import argparse
 import json
 import logging
 import sys
+import threading
 from collections.abc import Sequence
-from typing import TYPE_CHECKING, Any
+from pathlib import Path
+from typing import IO, TYPE_CHECKING, Any
 
 from pydantic import BaseModel, ValidationError
 
 from workflows import ENV_IDS
 from workflows.envs.config import PowderProfile, PowderSpec
 from workflows.scraping.params import RegionSelection, ScrapeParams
-from workflows.training.assessment import EvaluateParams
 from workflows.training.config import DEFAULT_PRESET, EvalConfig, TrainConfig
+from workflows.training.evaluation import EvaluateParams
 
 if TYPE_CHECKING:
-    from workflows.scraping.protocol import CommandQueue, Sink
+    from workflows.protocols import CommandQueue, Sink
 
 
 def _demo(args: argparse.Namespace) -> int:
@@ -63,6 +65,7 @@ def _train(args: argparse.Namespace) -> int:
 
     import torch
 
+    from workflows.jobs import record_training_evaluations
     from workflows.training.config import build_config, load_config_file, paper_curriculum
     from workflows.training.experiment import run_experiment
     from workflows.training.progress import ProgressPrinter
@@ -86,21 +89,27 @@ def _train(args: argparse.Namespace) -> int:
         config = config.model_validate(
             {**config.model_dump(), "curriculum": [s.model_dump() for s in paper_curriculum(config.steps)]}
         )
-    out = Path(args.out)
-    if args.seeds:
-        summary = run_experiment(config, list(args.seeds), out, workers=args.workers)
-        print(json.dumps({"out": str(out), "seeds": summary["seeds"], "table": summary["table"]}), flush=True)
+    run_dir = Path(args.out)
+    if args.seeds:  # each seed is this command again, in its own process
+        summary = run_experiment(config, list(args.seeds), run_dir, workers=args.workers)
+        print(json.dumps({"out": str(run_dir), "seeds": summary["seeds"], "table": summary["table"]}), flush=True)
         return 0 if all(code == 0 for code in summary["exit_codes"].values()) else 1
-    stop = StopFlag(out / "STOP")
+    stop = StopFlag(run_dir / "STOP")
     stop.install_signal_handlers()
-    result = train(config, out, reporter=ProgressPrinter(f"{config.algo.value} seed {config.seed}"), stop=stop)
-    print(json.dumps({"out": str(out), **result}), flush=True)
+    result = train(
+        config,
+        run_dir,
+        reporter=ProgressPrinter(f"{config.algo.value} seed {config.seed}"),
+        stop=stop,
+        observe=record_training_evaluations(run_dir),  # recording.rrd, as a training job's
+    )
+    print(json.dumps({"out": str(run_dir), **result}), flush=True)
     return 0
 
 
 def _evaluate(args: argparse.Namespace) -> int:
     """Evaluate a saved policy (policy.zip) on K episodes, on its training geometry or another."""
-    from workflows.training.assessment import run_evaluation
+    from workflows.training.evaluation import run_evaluation
 
     raw = {"policy": args.model, **_given(episodes=args.episodes, seed=args.seed, env_id=args.env)}
     if args.env_kwargs:
@@ -113,27 +122,56 @@ def _evaluate(args: argparse.Namespace) -> int:
 
 
 def _scrape(args: argparse.Namespace) -> int:
-    """A full scraping run in simulation; JSON-lines protocol with --protocol, for people otherwise."""
-    from pathlib import Path
+    """A full scraping run in simulation, wired as a service job is (its ``summary.json`` and
+    ``recording.rrd`` in --out); JSON-lines protocol with --protocol, for people otherwise."""
+    import signal
 
-    from workflows.scraping.protocol import CommandQueue, json_lines_sink, read_commands
-    from workflows.scraping.runner import run_scrape
+    from workflows.jobs import run_scrape_job
+    from workflows.messages import ResultMessage
+    from workflows.protocols import CommandQueue
 
     params = _scrape_params(args)
+    run_dir = Path(args.out)
+    run_dir.mkdir(parents=True, exist_ok=True)
     commands = CommandQueue()
     if args.protocol:
         sink = json_lines_sink(sys.stdout)
         read_commands(sys.stdin, commands, on_error=sink)
     else:
         sink = _human_sink(commands, interactive=sys.stdin.isatty())
-    summary = run_scrape(params, out_dir=Path(args.out), sink=sink, commands=commands)
-    if not args.protocol:
-        print(
-            f"{summary['state']}: {summary['reason']}; powder recovered {summary['powder_recovered']:.1%}, "
-            f"{summary['passes_done']} passes in {summary['duration_s']:.1f} s "
-            f"(real-time factor {summary['real_time_factor']}); summary in {Path(args.out) / 'summary.json'}"
+    reported: list[dict[str, Any]] = []
+
+    def report(outcome: dict[str, Any]) -> None:
+        """The run's end, once: the result message (--protocol) or a line for the person."""
+        if reported:
+            return
+        reported.append(outcome)
+        if args.protocol:
+            sink(ResultMessage(state=outcome["state"], reason=outcome["reason"], summary=outcome["result"]))
+        else:
+            print(_ending(outcome, run_dir), flush=True)
+
+    # The job turns SIGINT and SIGTERM into an abort (a safe stop); the caller's handlers come back after.
+    handlers = {signum: signal.getsignal(signum) for signum in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        outcome = run_scrape_job(run_dir, params.model_dump(mode="json", by_alias=True), sink, commands, report)
+    finally:
+        for signum, handler in handlers.items():
+            signal.signal(signum, handler)
+    report(outcome)
+    return 0 if outcome["state"] == "succeeded" else 1
+
+
+def _ending(outcome: dict[str, Any], run_dir: Path) -> str:
+    """How a run ended, for a person: its result and where its files are."""
+    line = f"{outcome['state']}: {outcome['reason']}"
+    result = outcome["result"]
+    if result is not None:
+        line += (
+            f"; powder recovered {result['powder_recovered']:.1%}, {result['passes_done']} passes in "
+            f"{result['duration_s']:.1f} s (real-time factor {result['real_time_factor']})"
         )
-    return 0 if summary["state"] == "succeeded" else 1
+    return f"{line}; summary in {run_dir / 'summary.json'}, recording in {run_dir / 'recording.rrd'}"
 
 
 def _scrape_params(args: argparse.Namespace) -> ScrapeParams:
@@ -189,6 +227,9 @@ def _stuck_fault(spec: str) -> dict[str, int]:
 
 def _human_sink(commands: CommandQueue, interactive: bool) -> Sink:
     """Progress lines for a person; when the run needs attention, ask reset/abort at the terminal."""
+    from workflows.messages import EventKind, EventMessage, Message, ProgressMessage, StateMessage
+
+    quiet = {EventKind.tool_taken, EventKind.tool_returned, EventKind.vial_rotated}
 
     def ask() -> None:
         while True:
@@ -197,16 +238,16 @@ def _human_sink(commands: CommandQueue, interactive: bool) -> Sink:
                 commands.put(answer, by="terminal")
                 return
 
-    def sink(msg: dict[str, Any]) -> None:
-        if msg["type"] == "progress" and msg["pass"] == 0:
+    def sink(msg: Message, /) -> None:
+        if isinstance(msg, ProgressMessage) and msg.pass_index == 0 and msg.region is not None:
             print(
-                f"region {msg['region'] + 1} of {msg['regions']}: powder recovered {msg['powder_recovered']:.1%}",
+                f"region {msg.region + 1} of {msg.regions}: powder recovered {msg.powder_recovered or 0.0:.1%}",
                 flush=True,
             )
-        elif msg["type"] == "event" and msg["kind"] not in ("tool_taken", "tool_returned", "vial_rotated"):
-            print(f"  {msg['kind']}: {msg['message']}", flush=True)
-        elif msg["type"] == "state" and msg["state"] == "needs_attention":
-            print(f"NEEDS ATTENTION: {msg['reason']}", flush=True)
+        elif isinstance(msg, EventMessage) and msg.kind not in quiet:
+            print(f"  {msg.kind.value}: {msg.message}", flush=True)
+        elif isinstance(msg, StateMessage) and msg.state == "needs_attention":
+            print(f"NEEDS ATTENTION: {msg.reason}", flush=True)
             if interactive:
                 import threading
 
@@ -216,6 +257,43 @@ def _human_sink(commands: CommandQueue, interactive: bool) -> Sink:
                 commands.put("abort", by="cli")
 
     return sink
+
+
+# -- the JSON-lines protocol of ``scrapelab scrape --protocol`` (messages out, commands in) ---------
+def json_lines_sink(stream: IO[str]) -> Sink:
+    """Each message as one JSON line of the run-message vocabulary (flushed: a reader sees each
+    one as it happens)."""
+    from workflows.messages import Message, to_wire
+
+    lock = threading.Lock()
+
+    def write(msg: Message, /) -> None:
+        line = json.dumps(to_wire(msg))
+        with lock:
+            stream.write(line + "\n")
+            stream.flush()
+
+    return write
+
+
+def read_commands(stream: IO[str], commands: CommandQueue, on_error: Sink | None = None) -> threading.Thread:
+    """Feed JSON-line commands from ``stream`` (a supervisor's pipe) into ``commands``; a line that
+    is not a command is reported to ``on_error`` as a ``bad_command`` event and skipped."""
+    from workflows.messages import EventKind, EventMessage, parse_command
+
+    def pump() -> None:
+        for line in stream:
+            if not line.strip():
+                continue
+            try:
+                commands.put_command(parse_command(json.loads(line)))
+            except ValueError as err:  # json.JSONDecodeError is one
+                if on_error is not None:
+                    on_error(EventMessage(kind=EventKind.bad_command, message=f"{err} (line {line.strip()[:80]!r})"))
+
+    thread = threading.Thread(target=pump, name="scrape-commands", daemon=True)
+    thread.start()
+    return thread
 
 
 def _compare(args: argparse.Namespace) -> int:

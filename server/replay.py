@@ -1,8 +1,9 @@
 """A viser replay of a finished scraping run: ``python -m server.replay <job directory> --port P``.
 
-Reads the run's ``messages.jsonl`` (its telemetry frames, powder maps and events) and serves the
-same 3D view as the live one, with a time slider, until it is stopped (SIGTERM) or, with
-``--until-stdin-closes``, until its standard input ends: the service starts it so, holding the
+Reads the run's ``messages.jsonl`` (its telemetry frames, powder maps and events, through
+:func:`workflows.telemetry.messages.load_messages`: jobs recorded by older versions replay too)
+and serves the same 3D view as the live one, with a time slider, until it is stopped (SIGTERM) or,
+with ``--until-stdin-closes``, until its standard input ends: the service starts it so, holding the
 pipe's other end, so that a replay never outlives the service, however the service ends.
 """
 
@@ -15,9 +16,11 @@ import sys
 import threading
 from pathlib import Path
 
+from workflows.messages import NewerSchemaVersion
 from workflows.scraping.params import ScrapeParams
 from workflows.telemetry.messages import load_messages
-from workflows.telemetry.viser_view import replay_for_scrape
+from workflows.telemetry.scene import ScrapeScene
+from workflows.telemetry.viser_view import ViserReplay
 
 
 def main(argv: list[str]) -> int:
@@ -28,8 +31,13 @@ def main(argv: list[str]) -> int:
     parser.add_argument("--until-stdin-closes", action="store_true", help="stop when standard input ends")
     args = parser.parse_args(argv)
     job = json.loads((args.run_dir / "job.json").read_text())
-    params = ScrapeParams.model_validate(job["params"])
-    replay = replay_for_scrape(params, load_messages(args.run_dir / "messages.jsonl"), host=args.host, port=args.port)
+    scene = ScrapeScene.for_run(ScrapeParams.model_validate(job["params"]))
+    try:
+        messages = load_messages(args.run_dir / "messages.jsonl")
+    except NewerSchemaVersion as err:
+        print(f"cannot replay {args.run_dir}: {err}", file=sys.stderr)
+        return 2
+    replay = ViserReplay(messages, scene, host=args.host, port=args.port)
     done = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: done.set())
     if args.until_stdin_closes:

@@ -11,7 +11,7 @@ from server.jobs.params import TrainParams
 from server.models import Job, JobEvent
 from server.telemetry import LiveViewers
 from workflows.scraping.params import ScrapeParams
-from workflows.training.assessment import EvaluateParams
+from workflows.training.evaluation import EvaluateParams
 
 
 class _Create(BaseModel):

@@ -31,6 +31,7 @@ from server import rerun_command, viewer_processes
 from server.jobs.states import ACTIVE, JobState
 from server.models import Job
 from server.settings import Settings
+from workflows.files import read_json
 
 logger = logging.getLogger("scrapelab.telemetry")
 
@@ -358,11 +359,43 @@ def finalize_recording(run_dir: Path, timeout_s: float = 120.0) -> str | None:
     """
     deadline = time.monotonic() + timeout_s
     notes = []
+    rebuilt = _rebuild_if_never_written(run_dir, timeout_s)
+    if rebuilt is not None:
+        notes.append(rebuilt)
     for path in [run_dir / RECORDING, *sorted(run_dir.glob(f"seed_*/{RECORDING}"))]:
         note = _finalize(path, max(deadline - time.monotonic(), 1.0))
         if note is not None:
             notes.append(note if path.parent == run_dir else f"{path.parent.name}: {note}")
     return "; ".join(notes) or None
+
+
+def _rebuild_if_never_written(run_dir: Path, timeout_s: float) -> str | None:
+    """A scraping run killed before its recorder had written anything: its recording, rebuilt in
+    a process of its own (rerun stays out of the web process) from its messages."""
+    if (run_dir / RECORDING).exists() or not (run_dir / "messages.jsonl").exists():
+        return None
+    job = read_json(run_dir / "job.json")
+    if not isinstance(job, dict) or job.get("kind") != "scrape":
+        return None
+    try:
+        done = subprocess.run(
+            [sys.executable, "-m", "server.recording_rebuild", str(run_dir)],
+            capture_output=True,
+            text=True,
+            timeout=timeout_s,
+            env=rerun_command.rerun_environ(),
+        )
+    except (OSError, subprocess.TimeoutExpired) as err:
+        return f"the recording was never written and could not be rebuilt from the job's messages ({err})"
+    if done.returncode == 1:
+        return None  # nothing to record: the run had sent no telemetry yet
+    if done.returncode != 0:
+        why = (done.stderr.strip().splitlines() or ["unknown error"])[-1]
+        return f"the recording was never written and could not be rebuilt from the job's messages ({why})"
+    return (
+        "the recording was never written (the worker ended before its recorder had started): rebuilt "
+        f"from the job's messages, {done.stdout.strip()} (the live stream's 30 per second)"
+    )
 
 
 def _finalize(path: Path, timeout_s: float) -> str | None:

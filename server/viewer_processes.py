@@ -25,7 +25,7 @@ from pathlib import Path
 from typing import ClassVar
 
 from server.jobs.executor import process_start_time
-from workflows.training.artifacts import atomic_write_text
+from workflows.files import atomic_write_text
 
 logger = logging.getLogger("scrapelab.telemetry")
 

@@ -40,6 +40,22 @@ def lower_priority(nice: int) -> None:
         Path("/proc/self/autogroup").write_text(f"{nice}\n")
 
 
+def limit_threads(threads: str | None) -> None:
+    """The job's share of the cores for torch's and the BLAS libraries' thread pools, which read it
+    from the environment when they load.
+
+    .. warning:: Do not import torch here to call ``torch.set_num_threads``: that import takes a
+       second or more, before the job's first message, and a scripted scraping run needs no torch.
+    """
+    if not threads:
+        return
+    for variable in ("OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+        os.environ[variable] = threads
+    torch = sys.modules.get("torch")  # loaded already (it is not, from ``python -m server.worker``)
+    if torch is not None:
+        torch.set_num_threads(int(threads))
+
+
 def main(argv: list[str]) -> int:
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     if len(argv) != 1:
@@ -47,11 +63,7 @@ def main(argv: list[str]) -> int:
         return 2
     run_dir = Path(argv[0]).resolve()
     lower_priority(int(os.environ.get("SCRAPELAB_WORKER_NICE", "0")))
-    threads = os.environ.get("SCRAPELAB_TORCH_THREADS")
-    if threads:
-        import torch
-
-        torch.set_num_threads(int(threads))
+    limit_threads(os.environ.get("SCRAPELAB_TORCH_THREADS"))
     job = json.loads((run_dir / channel.JOB_FILE).read_text())
     channel.Heartbeat(run_dir).start()
     sink = channel.MessageWriter(run_dir)

@@ -129,8 +129,12 @@ def test_nothing_imports_up_a_layer() -> None:
                 wrong.append(f"{module} -> {target}: the vocabulary and file layer import nothing above them")
             if module.startswith("workflows.") and target == "workflows.jobs" and module != "workflows.jobs":
                 wrong.append(f"{module} -> {target}: workflows/jobs.py is the edge; only the worker and the CLI use it")
-            if module.startswith("server.jobs") and target.startswith("server.") and not (
-                target.startswith("server.jobs") or target in ("server.models", "server.settings", "server.auth")
+            if (
+                module.startswith("server.jobs")
+                and target.startswith("server.")
+                and not (
+                    target.startswith("server.jobs") or target in ("server.models", "server.settings", "server.auth")
+                )
             ):
                 wrong.append(f"{module} -> {target}: jobs/ is given what it needs from the service (see Supervisor)")
             if module.startswith("workflows.telemetry") and target.split(".")[:2] in (

@@ -119,7 +119,7 @@ class _AtPass(_Message):
     """Where in a scraping run (0-based region and pass); absent outside one."""
 
     region: int | None = None
-    pass_index: int | None = Field(None, alias="pass")
+    pass_index: int | None = Field(default=None, alias="pass")
 
 
 class StateMessage(_AtPass):

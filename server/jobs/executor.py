@@ -14,6 +14,7 @@ import os
 import signal
 import subprocess
 import sys
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Protocol
@@ -129,6 +130,9 @@ class LocalProcessExecutor:
 
     name = "local"
 
+    def __init__(self, command: Sequence[str] = (sys.executable, "-m", "server.worker")) -> None:
+        self.command = tuple(command)  # how a worker starts; the job's directory is its last argument
+
     def transport(self, run_dir: Path) -> Transport:
         return JobDirectory(run_dir)
 
@@ -136,7 +140,7 @@ class LocalProcessExecutor:
         log = open(run_dir / channel.LOG, "ab")  # noqa: SIM115  (the child holds it; we close our copy)
         try:
             process = subprocess.Popen(
-                [sys.executable, "-m", "server.worker", str(run_dir)],
+                [*self.command, str(run_dir)],
                 stdin=subprocess.DEVNULL,
                 stdout=log,
                 stderr=subprocess.STDOUT,

@@ -7,7 +7,7 @@ from pathlib import Path
 from typing import Any
 
 from server.jobs import channel
-from workflows.training.artifacts import read_jsonl
+from workflows.files import read_jsonl
 from workflows.training.experiment import mean_curve
 
 

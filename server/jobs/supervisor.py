@@ -596,7 +596,7 @@ class Supervisor:
         important = final
         for msg in messages:
             if isinstance(msg, ProgressMessage):
-                progress.update({k: v for k, v in to_wire(msg).items() if k not in ("v", "type", "t")})
+                progress.update({k: v for k, v in to_wire(msg).items() if k not in ("v", "type")})
             elif isinstance(msg, StateMessage):
                 progress.update(run_state=msg.state, run_reason=msg.reason)
                 self._apply(session, job, msg)

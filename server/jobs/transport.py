@@ -43,7 +43,7 @@ class Transport(Protocol):
         """The worker's identity, as recorded when it was launched."""
         ...
 
-    def log_tail(self, lines: int = 5) -> str:
+    def log_tail(self, lines: int = 1) -> str:
         """The last lines of the worker's output, for a failure's reason."""
         ...
 
@@ -69,5 +69,5 @@ class JobDirectory:
     def read_worker_id(self) -> str | None:
         return channel.read_worker_id(self.run_dir)
 
-    def log_tail(self, lines: int = 5) -> str:
+    def log_tail(self, lines: int = 1) -> str:
         return channel.log_tail(self.run_dir, lines)

@@ -4,6 +4,8 @@ import json
 import subprocess
 import sys
 
+from workflows.messages import SCHEMA_VERSION, parse_message
+
 
 def test_a_supervisor_process_resets_a_stuck_run_over_the_protocol(tmp_path):
     process = subprocess.Popen(
@@ -31,7 +33,8 @@ def test_a_supervisor_process_resets_a_stuck_run_over_the_protocol(tmp_path):
     seen = []
     for line in process.stdout:
         msg = json.loads(line)
-        assert msg["v"] == 1 and "t" in msg
+        assert msg["v"] == SCHEMA_VERSION and "t" in msg
+        parse_message(msg)  # every line is a message of the vocabulary
         seen.append(msg)
         if msg["type"] == "state" and msg["state"] == "needs_attention":
             process.stdin.write("this is not json\n")  # a bad command is reported, not fatal
@@ -44,9 +47,13 @@ def test_a_supervisor_process_resets_a_stuck_run_over_the_protocol(tmp_path):
     kinds = {m["type"] for m in seen}
     assert {"state", "event", "progress", "telemetry", "powder", "result"} <= kinds
     assert any(m["type"] == "event" and m["kind"] == "bad_command" for m in seen)
-    result = seen[-1]["summary"]
-    assert result["state"] == "succeeded" and any(e["kind"] == "reset" and e["by"] == "carol" for e in result["events"])
-    assert json.loads((tmp_path / "summary.json").read_text())["state"] == "succeeded"
+    assert any(m["type"] == "event" and m["kind"] == "reset" and m["by"] == "carol" for m in seen)
+    # One result, the same as a service job's: its state, its reason and the compact summary.
+    [result] = [m for m in seen if m["type"] == "result"]
+    assert result["state"] == "succeeded" and result["summary"]["passes_done"] == 2
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert summary["state"] == "succeeded"
+    assert any(e["kind"] == "reset" and e["by"] == "carol" for e in summary["events"])
 
 
 def test_scrape_command_for_people_reports_the_result(tmp_path):

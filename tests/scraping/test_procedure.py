@@ -4,24 +4,29 @@ import json
 import threading
 
 import pytest
-from pydantic import ValidationError
+from pydantic import BaseModel, ValidationError
 
+from workflows.messages import EventKind, Message, ProgressMessage, parse_message, to_wire
+from workflows.protocols import CommandQueue
 from workflows.scraping.params import ScrapeParams
-from workflows.scraping.protocol import CommandQueue
 from workflows.scraping.runner import run_scrape
 
 
 class Recorder:
-    """Collects the run's messages; can answer needs_attention with a command, as an operator would."""
+    """Collects the run's messages, as they would cross the wire (each one checked to read back as
+    it was sent); can answer needs_attention with a command, as an operator would."""
 
     def __init__(self, commands: CommandQueue | None = None, answer: str | None = None) -> None:
         self.messages: list[dict] = []
         self.commands = commands
         self.answer = answer
 
-    def __call__(self, msg: dict) -> None:
-        self.messages.append(msg)
-        if msg["type"] == "state" and msg["state"] == "needs_attention" and self.commands and self.answer:
+    def __call__(self, msg: Message) -> None:
+        assert isinstance(msg, BaseModel), f"a sink gets typed messages, not {type(msg).__name__}"
+        wire = to_wire(msg)
+        assert parse_message(wire) == msg
+        self.messages.append(wire)
+        if wire["type"] == "state" and wire["state"] == "needs_attention" and self.commands and self.answer:
             threading.Timer(0.3, self.commands.put, args=(self.answer,), kwargs={"by": "alice"}).start()
 
     def states(self) -> list[str]:
@@ -37,7 +42,7 @@ def kinds(summary: dict) -> list[str]:
 
 def test_a_normal_run_completes_and_recovers_powder(tmp_path):
     recorder = Recorder()
-    summary = run_scrape(ScrapeParams(regions=3, passes=2), out_dir=tmp_path, sink=recorder)
+    summary = run_scrape(ScrapeParams(regions=3, passes=2), run_dir=tmp_path, sink=recorder)
     assert summary["state"] == "succeeded"
     assert summary["passes_done"] == 6 and summary["passes_reached_goal"] == 6
     assert summary["powder_recovered"] > 0.05
@@ -57,14 +62,25 @@ def test_a_normal_run_completes_and_recovers_powder(tmp_path):
     frame = telemetry[0]
     assert len(frame["joints"]) == 7 and len(frame["tcp"]) == 3 and len(frame["force"]) == 3
     assert len(frame["tcp_orientation"]) == 4 and isinstance(frame["contact"], bool)
-    assert len(recorder.of("powder")) == 6 and len(recorder.of("result")) == 1
+    assert len(recorder.of("powder")) == 6
+    # The run tells what happens; its result is the job's edge to report (workflows/jobs.py), once.
+    assert recorder.of("result") == []
+    # The summary lists every event the run sent, in the same order and shape.
+    sent = recorder.of("event")
+    assert [(e["kind"], e["region"], e["pass"], e["message"]) for e in summary["events"]] == [
+        (m["kind"], m["region"], m["pass"], m["message"]) for m in sent
+    ]
+    rotated = next(e for e in summary["events"] if e["kind"] == "vial_rotated")
+    assert set(rotated) == {"kind", "message", "region", "pass", "sim_time", "wall_time", "angle_rad"}
 
 
 def test_force_over_the_limit_cuts_the_pass_and_retreats_at_once():
     recorder = Recorder()
     summary = run_scrape(ScrapeParams(policy="scripted", regions=1, passes=2, force_limit_n=0.5), sink=recorder)
     cuts = [e for e in summary["events"] if e["kind"] == "force_limit"]
-    assert cuts and all(e["force_n"] > 0.5 for e in cuts)
+    assert cuts and all(e["force_n"] > 0.5 for e in cuts)  # the extras flat, as the REST result has them
+    sent = [m for m in recorder.of("event") if m["kind"] == EventKind.force_limit]
+    assert [m["data"]["force_n"] for m in sent] == [e["force_n"] for e in cuts]
     assert all(r["cut_by"] == "force_limit" and not r["reached_goal"] for r in summary["per_pass"])
     # The message right after the force event is the retreat: no further scraping step comes first.
     index = next(i for i, m in enumerate(recorder.messages) if m["type"] == "event" and m["kind"] == "force_limit")
@@ -96,6 +112,8 @@ def test_stuck_then_reset_resumes_the_interrupted_pass_and_completes():
     ]
     reset = next(e for e in summary["events"] if e["kind"] == "reset")
     assert reset["by"] == "alice"
+    fault = next(e for e in summary["events"] if e["kind"] == "fault_injected")
+    assert (fault["region"], fault["pass"]) == (1, 1)
     passes = [(r["region"], r["pass_index"], r["resumed_after_reset"]) for r in summary["per_pass"]]
     assert passes == [(0, 0, False), (0, 1, False), (1, 0, False), (1, 1, True), (2, 0, False), (2, 1, False)]
     assert all(r["reached_goal"] for r in summary["per_pass"])
@@ -122,9 +140,9 @@ def test_abort_during_a_pass_retreats_and_returns_the_tool():
     commands = CommandQueue()
     recorder = Recorder()
 
-    def sink(msg: dict) -> None:
+    def sink(msg: Message) -> None:
         recorder(msg)
-        if msg["type"] == "progress" and msg["region"] == 1:
+        if isinstance(msg, ProgressMessage) and msg.region == 1:
             commands.put("abort", by="bob")
 
     summary = run_scrape(ScrapeParams(regions=3, passes=2), sink=sink, commands=commands)
@@ -182,5 +200,5 @@ def test_bad_parameters_are_refused_before_anything_moves(raw, message):
 def test_a_missing_policy_file_is_refused_before_the_run_starts(tmp_path):
     recorder = Recorder()
     with pytest.raises(ValueError, match="no policy file"):
-        run_scrape(ScrapeParams(policy=str(tmp_path / "nope.zip")), out_dir=tmp_path, sink=recorder)
+        run_scrape(ScrapeParams(policy=str(tmp_path / "nope.zip")), run_dir=tmp_path, sink=recorder)
     assert recorder.messages == [] and not (tmp_path / "summary.json").exists()

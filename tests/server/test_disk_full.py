@@ -22,6 +22,7 @@ from sqlalchemy.orm import Session
 from server.app import create_app
 from server.jobs import channel
 from server.jobs.executor import ExitStatus, WorkerHandle
+from server.jobs.transport import JobDirectory, Transport
 from server.settings import Settings
 from tests.server.conftest import SMALL_SCRAPE, Api, auth, make_settings
 
@@ -51,6 +52,9 @@ class HeldExecutor:
 
     def attach(self, worker_id: str, run_dir: Path) -> WorkerHandle | None:
         return None
+
+    def transport(self, run_dir: Path) -> Transport:
+        return JobDirectory(run_dir)
 
 
 @contextmanager
@@ -146,9 +150,9 @@ def test_a_full_disk_is_507_and_freeing_it_is_enough(tmp_path: Path) -> None:
             _assert_intact(api, later)
 
 
-def _failing_write(error: OSError) -> Callable[[Path, str], None]:
-    def write(path: Path, text: str) -> None:
-        (path.parent / f".{path.stem}.partial.tmp").write_text(text[:10])  # half of it made it to the disk
+def _failing_write(error: OSError) -> Callable[[Path, Any], None]:
+    def write(path: Path, data: Any) -> None:
+        (path.parent / f".{path.stem}.partial.tmp").write_text(str(data)[:10])  # half of it made it to the disk
         raise error
 
     return write
@@ -171,7 +175,7 @@ def test_an_error_writing_the_job_file_is_507_or_503_and_leaves_nothing(
         earlier = api.submit("scrape", SMALL_SCRAPE)
         dirs = _job_dirs(settings)
         with monkeypatch.context() as patch:
-            patch.setattr(channel, "atomic_write_text", _failing_write(error))
+            patch.setattr(channel, "atomic_write_json", _failing_write(error))
             response = _submit(api, OTHER)
         assert response.status_code == code, response.text
         assert words in response.json()["detail"]

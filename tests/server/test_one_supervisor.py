@@ -411,7 +411,9 @@ def test_a_killed_workers_recording_verifies_once_its_job_has_ended(service: Api
         lambda: next((e for e in service.events(job["id"]) if e["kind"] == "recording"), None),
         what="the recording's check",
     )
-    assert "repaired" in note["message"], note
+    # Cut short and repaired; or, killed before its recorder (started in the background) wrote
+    # anything, rebuilt from the job's messages.
+    assert "repaired" in note["message"] or "rebuilt from the job's messages" in note["message"], note
     recording = service.settings.jobs_dir.resolve() / job["id"] / "recording.rrd"
     verified = subprocess.run(
         [str(RERUN), "rrd", "verify", str(recording)], env=rerun_environ(), capture_output=True, text=True

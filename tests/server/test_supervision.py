@@ -66,6 +66,7 @@ def test_abort_during_training_saves_and_stops_with_no_process_left(service: Api
     assert "stop" in done["exit_reason"]
     assert done["result"]["end"] == "stopped" and 100 < done["result"]["steps"] < 50_000
     assert wait_group_gone(pgid)
+    assert "signal" not in _kinds(service, job["id"])  # the abort command stopped it: no signal was needed
     files = {f["path"] for f in service.client.get(f"/api/jobs/{job['id']}/files").json()}
     assert {"model_latest.zip", "config.yaml", "result.json", "progress.json"} <= files
 
@@ -174,4 +175,6 @@ def test_a_message_the_service_cannot_read_is_recorded_and_the_run_goes_on(servi
     service.wait(job["id"], "succeeded")
     unreadable = [e for e in service.events(job["id"]) if e["kind"] == "unreadable_message"]
     assert len(unreadable) == 1, unreadable
-    assert f"schema version {SCHEMA_VERSION + 1}, newer than this scrapelab's {SCHEMA_VERSION}" in unreadable[0]["message"]
+    assert (
+        f"schema version {SCHEMA_VERSION + 1}, newer than this scrapelab's {SCHEMA_VERSION}" in unreadable[0]["message"]
+    )

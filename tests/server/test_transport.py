@@ -26,7 +26,9 @@ def test_the_worker_s_messages_are_read_once_each_from_where_the_last_read_stopp
     with open(tmp_path / channel.MESSAGES, "ab") as handle:
         handle.write(b'{"v": 2, "type": "state", "sta')  # the worker is midway through a line
     second, offset = link.read_messages(offset)
-    assert [parse_message(m) for m in first] == [StateMessage(state="scraping", region=0, pass_index=0, t=first[0]["t"])]
+    assert [parse_message(m) for m in first] == [
+        StateMessage(state="scraping", region=0, pass_index=0, t=first[0]["t"])
+    ]
     assert [m["kind"] for m in second] == ["force_limit"] and second[0]["data"] == {"force_n": 21.0}
     assert link.read_messages(offset) == ([], offset)  # the half line waits for its end
     writer.close()

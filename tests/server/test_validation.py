@@ -10,7 +10,7 @@ import pytest
 
 from server.jobs.params import TrainParams
 from tests.server.conftest import SMALL_SCRAPE, Api, auth
-from workflows.training.assessment import EvaluateParams
+from workflows.training.evaluation import EvaluateParams
 
 
 def _post(api: Api, body: Any) -> Any:

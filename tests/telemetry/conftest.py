@@ -10,8 +10,10 @@ import pytest
 from rerun.chunk import RrdReader
 
 from server.rerun_command import RERUN, analytics_off_env
+from workflows.messages import Message, TelemetryMessage
 from workflows.scraping.params import ScrapeParams
 from workflows.scraping.runner import run_scrape
+from workflows.telemetry.scene import ScrapeScene
 
 RERUN_BINARY = RERUN
 
@@ -19,6 +21,14 @@ RERUN_BINARY = RERUN
 def tiny_params(**overrides) -> ScrapeParams:
     """Two regions, one pass each, the scripted controller: about 100 control steps."""
     return ScrapeParams(policy="scripted", regions=2, passes=1, **overrides)
+
+
+def tiny_scene() -> ScrapeScene:
+    return ScrapeScene.for_run(tiny_params())
+
+
+def frames(messages: list[Message]) -> list[TelemetryMessage]:
+    return [m for m in messages if isinstance(m, TelemetryMessage)]
 
 
 def temporal_rows(path: Path) -> Counter:
@@ -55,23 +65,26 @@ KILLED_RUN = textwrap.dedent(
     """
     import sys
     import time
+    from workflows.messages import TelemetryMessage
+    from workflows.protocols import fan_out
     from workflows.scraping.params import ScrapeParams
     from workflows.scraping.runner import run_scrape
-    from workflows.telemetry import fan_out, recorder_for_scrape
+    from workflows.telemetry import RerunRecorder, ScrapeScene
 
     params = ScrapeParams(policy="scripted", regions=24, passes=5)
-    recorder = recorder_for_scrape(params, sys.argv[1], flush_every_s=0.2, batch_interval_s=0.05)
+    scene = ScrapeScene.for_run(params)
+    recorder = RerunRecorder(sys.argv[1], scene=scene, flush_every_s=0.2, batch_interval_s=0.05)
 
     last_step = 0
 
     def progress(msg):
         global last_step
-        if msg["type"] == "telemetry":
-            last_step = msg["step"]
+        if isinstance(msg, TelemetryMessage):
+            last_step = msg.step
             if last_step % 50 == 0:
                 print(last_step, recorder.frames_flushed, flush=True)
 
-    run_scrape(params, telemetry=fan_out(recorder.sink, progress))
+    run_scrape(params, telemetry=fan_out([recorder.sink, progress]))
     while True:  # on a loaded machine the recorder may lag the run: wait here to be killed
         print(last_step, recorder.frames_flushed, flush=True)
         time.sleep(0.1)
@@ -98,8 +111,8 @@ def record_and_kill(path: Path, flushed_at_least: int = 300) -> tuple[int, int]:
 
 
 @pytest.fixture(scope="session")
-def run_messages() -> list[dict]:
-    """The protocol messages of one tiny run (telemetry frames with their goal)."""
-    messages: list[dict] = []
+def run_messages() -> list[Message]:
+    """The messages of one tiny run, as telemetry gets them (telemetry frames with their goal)."""
+    messages: list[Message] = []
     run_scrape(tiny_params(), telemetry=messages.append)
     return messages

@@ -11,12 +11,14 @@ import numpy as np
 import pytest
 import rerun as rr
 
-from tests.telemetry.conftest import RERUN_BINARY, rerun_env, temporal_rows, tiny_params
+from tests.telemetry.conftest import RERUN_BINARY, frames, rerun_env, temporal_rows, tiny_params, tiny_scene
+from workflows.messages import Message
+from workflows.protocols import fan_out
 from workflows.scraping.runner import run_scrape
-from workflows.telemetry import BackgroundConsumer, ScrapeScene, fan_out, recorder_for_scrape
+from workflows.telemetry import BackgroundConsumer
 from workflows.telemetry import rerun_layout as paths
 from workflows.telemetry.scene import ROBOT_BASE
-from workflows.telemetry.subprocess_host import SubprocessConsumer
+from workflows.telemetry.subprocess_host import RECORDER, SubprocessConsumer
 
 
 class Stalled(BackgroundConsumer):
@@ -33,8 +35,8 @@ class Stalled(BackgroundConsumer):
 
 def test_a_stalled_consumer_does_not_stall_the_run():
     stalled = Stalled()
-    sunk: list[dict] = []
-    summary = run_scrape(tiny_params(), telemetry=fan_out(stalled.sink, sunk.append))
+    sunk: list[Message] = []
+    summary = run_scrape(tiny_params(), telemetry=fan_out([stalled.sink, sunk.append]))
     assert summary["state"] == "succeeded" and summary["passes_done"] == 2
     assert stalled.dropped["telemetry"] > 0  # frames were dropped while it hung, the run went on
     stalled.release.set()
@@ -74,32 +76,32 @@ def _matrix(transform) -> np.ndarray:
 def test_the_drawn_robot_stands_where_the_simulated_one_does(run_messages):
     """The URDF placed at ROBOT_BASE and moved by a frame's joint angles puts the blade tip where the
     simulation reported the TCP: the robot, the trail and the vial are drawn in one frame."""
-    scene = ScrapeScene.from_params(tiny_params())
+    scene = tiny_scene()
     tree = rr.urdf.UrdfTree.from_file_path(scene.urdf)
     chain = [f"panda_joint{i}" for i in range(1, 9)] + ["panda_hand_joint", "scraper_grasp"]
     chain += ["scraper_blade_joint", "scraper_tcp"]
-    frames = [m for m in run_messages if m["type"] == "telemetry"]
-    for frame in (frames[0], frames[-1]):
+    run_frames = frames(run_messages)
+    for frame in (run_frames[0], run_frames[-1]):
         pose = np.eye(4)
         pose[:3, 3] = ROBOT_BASE
         for name in chain:
             joint = tree.get_joint_by_name(name)
-            angle = frame["joints"][int(name[-1]) - 1] if name[:-1] == "panda_joint" and name[-1] < "8" else 0.0
+            angle = frame.joints[int(name[-1]) - 1] if name[:-1] == "panda_joint" and name[-1] < "8" else 0.0
             pose = pose @ _matrix(joint.compute_transform(angle, clamp=False))
-        assert pose[:3, 3] == pytest.approx(frame["tcp"], abs=1e-4)
+        assert pose[:3, 3] == pytest.approx(frame.tcp, abs=1e-4)
 
 
 def test_the_powder_cells_lie_on_the_inner_wall_at_their_sector_s_angle():
     params = tiny_params()
-    centres = ScrapeScene.from_params(params).powder_centres().reshape(params.powder.sectors, params.powder.bands, 3)
+    centres = tiny_scene().powder_centres().reshape(params.powder.sectors, params.powder.bands, 3)
     angles = np.arctan2(centres[:, 0, 1], centres[:, 0, 0]) % (2 * np.pi)
     assert np.allclose(angles, np.arange(params.powder.sectors) * 2 * np.pi / params.powder.sectors)
     assert np.allclose(np.hypot(centres[..., 0], centres[..., 1]), params.vial.inner_radius, atol=5e-4)
 
 
 def test_every_goal_of_a_run_lies_in_the_drawn_goal_zone(run_messages):
-    centre, half = ScrapeScene.from_params(tiny_params()).goal_zone()
-    goals = np.array([m["goal"] for m in run_messages if m["type"] == "telemetry"])
+    centre, half = tiny_scene().goal_zone()
+    goals = np.array([f.goal for f in frames(run_messages)])
     assert len(np.unique(goals, axis=0)) == 2  # one per pass
     assert np.all(np.abs(goals - centre) <= half + 1e-4)
 
@@ -107,7 +109,7 @@ def test_every_goal_of_a_run_lies_in_the_drawn_goal_zone(run_messages):
 def test_a_recorder_in_a_child_process_records_the_run(tmp_path):
     params = tiny_params()
     path = tmp_path / "recording.rrd"
-    recorder = SubprocessConsumer(recorder_for_scrape, params, path)
+    recorder = SubprocessConsumer(RECORDER, path, scene=tiny_scene())
     assert recorder.info["path"] == str(path) and recorder.process.poll() is None
     summary = run_scrape(params, telemetry=recorder.sink)
     recorder.close()
@@ -120,7 +122,7 @@ def test_a_stalled_telemetry_process_costs_the_run_frames_not_time(tmp_path):
     run goes on, frames beyond the bounded backlog are dropped and counted, the rest is kept."""
     params = tiny_params()
     path = tmp_path / "recording.rrd"
-    recorder = SubprocessConsumer(recorder_for_scrape, params, path, pipe_bytes=4096, max_backlog_bytes=4096)
+    recorder = SubprocessConsumer(RECORDER, path, scene=tiny_scene(), pipe_bytes=4096, max_backlog_bytes=4096)
     os.kill(recorder.process.pid, signal.SIGSTOP)
     try:
         summary = run_scrape(params, telemetry=recorder.sink)
@@ -138,21 +140,23 @@ def test_a_stalled_telemetry_process_costs_the_run_frames_not_time(tmp_path):
 KILLED_PARENT = textwrap.dedent(
     """
     import sys
+    from workflows.messages import TelemetryMessage
+    from workflows.protocols import fan_out
     from workflows.scraping.params import ScrapeParams
     from workflows.scraping.runner import run_scrape
-    from workflows.telemetry import fan_out, recorder_for_scrape
-    from workflows.telemetry.subprocess_host import SubprocessConsumer
+    from workflows.telemetry.scene import ScrapeScene
+    from workflows.telemetry.subprocess_host import RECORDER, SubprocessConsumer
 
     if __name__ == "__main__":
         params = ScrapeParams(policy="scripted", regions=24, passes=5)
-        recorder = SubprocessConsumer(recorder_for_scrape, params, sys.argv[1])
+        recorder = SubprocessConsumer(RECORDER, sys.argv[1], scene=ScrapeScene.for_run(params))
         print("child", recorder.process.pid, flush=True)
 
         def progress(msg):
-            if msg["type"] == "telemetry" and msg["step"] == 300:
+            if isinstance(msg, TelemetryMessage) and msg.step == 300:
                 print("moving", flush=True)
 
-        run_scrape(params, telemetry=fan_out(recorder.sink, progress))
+        run_scrape(params, telemetry=fan_out([recorder.sink, progress]))
     """
 )
 

@@ -12,15 +12,18 @@ from server.telemetry import free_port
 from tests.telemetry.conftest import (
     RERUN_BINARY,
     column,
+    frames,
     record_and_kill,
     rerun_env,
     static_entities,
     temporal_rows,
     tiny_params,
+    tiny_scene,
 )
+from workflows.messages import EventKind, EventMessage, ResultMessage, StateMessage
 from workflows.scraping.runner import run_scrape
 from workflows.scripted import ScriptedScraper
-from workflows.telemetry import EvaluationFeed, RerunRecorder, ScrapeScene, recorder_for_scrape
+from workflows.telemetry import EvaluationFeed, RerunRecorder, ScrapeScene
 from workflows.telemetry import rerun_layout as paths
 from workflows.telemetry.rerun_recording import TRAIL_EVERY
 from workflows.training.evaluation import evaluate
@@ -39,7 +42,7 @@ PER_FRAME = [
 def test_a_run_s_recording_holds_every_frame_of_every_entity(tmp_path, run_messages):
     path = tmp_path / "recording.rrd"
     params = tiny_params()
-    recorder = recorder_for_scrape(params, path, name="tiny run")
+    recorder = RerunRecorder(path, scene=ScrapeScene.for_run(params), name="tiny run")
     summary = run_scrape(params, telemetry=recorder.sink)
     recorder.close()
 
@@ -50,10 +53,10 @@ def test_a_run_s_recording_holds_every_frame_of_every_entity(tmp_path, run_messa
         assert rows[entity] == steps, entity
     assert rows[paths.TCP_TRAIL] == steps // TRAIL_EVERY
     # The force series: Fx, Fy, Fz, |F| and the limit, as the run measured them.
-    telemetry = {m["step"]: m for m in run_messages if m["type"] == "telemetry"}
+    telemetry = {f.step: f for f in frames(run_messages)}
     force = column(path, paths.FORCE, "Scalars:scalars")
     for step in (1, steps // 2, steps):
-        fx, fy, fz = telemetry[step]["force"]
+        fx, fy, fz = telemetry[step].force
         assert force[step] == pytest.approx([fx, fy, fz, math.sqrt(fx * fx + fy * fy + fz * fz), 20.0], abs=1e-9)
     # The fingers are set once; the vial is placed at the start and after each turn (one, between 2 regions).
     assert rows[f"{paths.JOINTS}/panda_finger_joint1"] == 1
@@ -61,7 +64,7 @@ def test_a_run_s_recording_holds_every_frame_of_every_entity(tmp_path, run_messa
     # The powder map at the start, then after each of the 2 passes.
     assert rows[paths.POWDER] == 3
     assert rows[paths.EVENT_LOG] == len(summary["events"])
-    assert rows[paths.STATE_LOG] == sum(1 for m in run_messages if m["type"] in ("state", "result"))
+    assert rows[paths.STATE_LOG] == sum(1 for m in run_messages if isinstance(m, StateMessage | ResultMessage))
     assert rows[paths.PROGRESS] == summary["passes_done"]
     # The robot model, the glass, the goal zone and the series styles are static.
     static = static_entities(path)
@@ -90,28 +93,46 @@ def _quaternion_product(a, b):
 
 def test_the_joint_transforms_follow_the_run_s_joint_angles(tmp_path, run_messages):
     path = tmp_path / "recording.rrd"
-    recorder = RerunRecorder(path, scene=ScrapeScene.from_params(tiny_params()))
+    recorder = RerunRecorder(path, scene=tiny_scene())
     for msg in run_messages:
         recorder.sink(msg)
     recorder.close()
-    frames = [m for m in run_messages if m["type"] == "telemetry"]
+    run_frames = frames(run_messages)
     recorded = {
         step: q[0] for step, q in column(path, f"{paths.JOINTS}/panda_joint4", "Transform3D:quaternion").items()
     }
-    assert sorted(recorded) == [f["step"] for f in frames]
+    assert sorted(recorded) == [f.step for f in run_frames]
     # panda_joint4 (pybullet_data's panda.urdf): origin rpy (pi/2, 0, 0), turning about its z axis.
     origin = [math.sin(math.pi / 4), 0.0, 0.0, math.cos(math.pi / 4)]
-    for frame in (frames[0], frames[len(frames) // 2], frames[-1]):
-        angle = frame["joints"][3]
+    for frame in (run_frames[0], run_frames[len(run_frames) // 2], run_frames[-1]):
+        angle = frame.joints[3]
         expected = _quaternion_product(origin, [0.0, 0.0, math.sin(angle / 2), math.cos(angle / 2)])
-        assert recorded[frame["step"]] == pytest.approx(expected, abs=1e-5)
-    assert frames[0]["joints"][3] != pytest.approx(frames[-1]["joints"][3], abs=1e-3)  # the arm did move
+        assert recorded[frame.step] == pytest.approx(expected, abs=1e-5)
+    assert run_frames[0].joints[3] != pytest.approx(run_frames[-1].joints[3], abs=1e-3)  # the arm did move
+
+
+def test_events_are_logged_at_their_kind_s_severity(tmp_path, run_messages):
+    """A stuck scraper is an error, a force limit a warning, a vial turned is news: as the
+    vocabulary says, with no list of its own in the recorder."""
+    path = tmp_path / "recording.rrd"
+    recorder = RerunRecorder(path, scene=tiny_scene())
+    for kind in (EventKind.vial_rotated, EventKind.force_limit, EventKind.stuck):
+        recorder.sink(EventMessage(kind=kind, message=f"a {kind.value} event", sim_time=1.0))
+    recorder.close()
+    levels = {}
+    for chunk in RrdReader(path).stream().to_chunks():
+        if chunk.entity_path == paths.EVENT_LOG:
+            batch = chunk.to_record_batch()  # (its log_time column does not convert to Python)
+            texts, kinds = (batch.column(f"TextLog:{name}").to_pylist() for name in ("text", "level"))
+            for text, level in zip(texts, kinds, strict=True):
+                levels[text[0].split(":")[0]] = level[0]
+    assert levels == {"vial_rotated": "INFO", "force_limit": "WARN", "stuck": "ERROR"}
 
 
 def test_evaluation_episodes_are_recorded_with_their_reward_and_goal(tmp_path):
     path = tmp_path / "evaluation.rrd"
     env = gym.make("scrapelab/PandaScrape-v0")
-    recorder = RerunRecorder(path, scene=ScrapeScene.from_spec(env.unwrapped.spec_))
+    recorder = RerunRecorder(path, scene=ScrapeScene(env.unwrapped.spec_))
     feed = EvaluationFeed(recorder.sink, episodes=2)
     result = evaluate(ScriptedScraper(env.unwrapped.spec_), env, episodes=2, observer=feed)
     env.close()
@@ -156,7 +177,9 @@ def test_a_run_streams_live_to_a_grpc_server_and_to_its_file_at_once(tmp_path):
             if "Listening for gRPC connections" in line:
                 break
         params = tiny_params()
-        recorder = recorder_for_scrape(params, tmp_path / "file.rrd", grpc_url=f"rerun+http://127.0.0.1:{port}/proxy")
+        recorder = RerunRecorder(
+            tmp_path / "file.rrd", scene=ScrapeScene.for_run(params), grpc_url=f"rerun+http://127.0.0.1:{port}/proxy"
+        )
         summary = run_scrape(params, telemetry=recorder.sink)
         recorder.close()
     finally:
@@ -169,8 +192,8 @@ def test_a_run_streams_live_to_a_grpc_server_and_to_its_file_at_once(tmp_path):
 
 def test_a_missing_grpc_server_holds_up_neither_the_run_nor_the_file(tmp_path):
     params = tiny_params()
-    recorder = recorder_for_scrape(
-        params, tmp_path / "file.rrd", grpc_url=f"rerun+http://127.0.0.1:{free_port()}/proxy"
+    recorder = RerunRecorder(
+        tmp_path / "file.rrd", scene=ScrapeScene.for_run(params), grpc_url=f"rerun+http://127.0.0.1:{free_port()}/proxy"
     )
     summary = run_scrape(params, telemetry=recorder.sink)
     assert summary["state"] == "succeeded"

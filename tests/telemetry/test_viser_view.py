@@ -15,9 +15,11 @@ import zstandard
 from websockets.exceptions import ConnectionClosed
 
 from server.telemetry import free_port
-from tests.telemetry.conftest import tiny_params
+from tests.telemetry.conftest import frames, tiny_params, tiny_scene
+from workflows.messages import Message, PowderMessage, to_wire
+from workflows.protocols import fan_out
 from workflows.scraping.runner import run_scrape
-from workflows.telemetry import ScrapeScene, ViserReplay, ViserView, fan_out, load_messages
+from workflows.telemetry import ViserReplay, ViserView, load_messages
 from workflows.telemetry.scene import powder_colours
 
 CAMERA = {
@@ -82,7 +84,7 @@ def joint4_wxyz(angle: float) -> list[float]:
 
 @pytest.fixture
 def view():
-    view = ViserView(ScrapeScene.from_params(tiny_params()), port=free_port(), stop_server_on_close=False)
+    view = ViserView(tiny_scene(), port=free_port(), stop_server_on_close=False)
     yield view
     view.close()
     view.server.stop()
@@ -97,21 +99,20 @@ def test_the_view_answers_over_http(view):
 def test_two_browsers_watch_a_run_and_the_scene_follows_its_frames(view):
     browsers = [ViserClient(view.port), ViserClient(view.port)]
     wait_for(lambda: len(view.server.get_clients()) == 2, "two connected browsers")
-    messages: list[dict] = []  # what the view was sent
-    summary = run_scrape(tiny_params(), telemetry=fan_out(view.sink, messages.append))
+    messages: list[Message] = []  # what the view was sent
+    summary = run_scrape(tiny_params(), telemetry=fan_out([view.sink, messages.append]))
     view.close()  # handles what is queued and draws the last frame (the server keeps serving)
 
-    frames = [m for m in messages if m["type"] == "telemetry"]
-    last = frames[-1]
+    last = frames(messages)[-1]
     assert summary["state"] == "succeeded" and view.dropped_total == 0
     shown = view.drawing.shown
-    assert shown is not None and shown.step == last["step"] == summary["control_steps"]
+    assert shown is not None and shown.step == last.step == summary["control_steps"]
     # Server side: the arm's joint frame, the powder, the goal are those of the run's last messages.
     joint4 = view.drawing._arm_joints.frames[3]
-    assert list(joint4.wxyz) == pytest.approx(joint4_wxyz(last["joints"][3]), abs=1e-6)
-    last_powder = [m for m in messages if m["type"] == "powder"][-1]["cells"]
+    assert list(joint4.wxyz) == pytest.approx(joint4_wxyz(last.joints[3]), abs=1e-6)
+    last_powder = [m for m in messages if isinstance(m, PowderMessage)][-1].cells
     assert np.array_equal(view.drawing.powder.colors, powder_colours(last_powder))
-    assert list(view.drawing.goal.position) == pytest.approx(last["goal"], abs=1e-6)
+    assert list(view.drawing.goal.position) == pytest.approx(last.goal, abs=1e-6)
     # Browser side: both were sent the same last pose of that joint.
     for browser in browsers:
         wait_for(
@@ -138,24 +139,24 @@ def test_a_browser_that_stops_reading_does_not_hold_up_the_run(view):
 def test_a_replay_shows_the_recorded_run_at_the_slider_s_frame(tmp_path, run_messages):
     # As a job directory keeps them: JSON lines, the last one cut short by a kill.
     path = tmp_path / "messages.jsonl"
-    text = "".join(json.dumps(m) + "\n" for m in run_messages)
-    path.write_text(text + '{"v": 1, "type": "telem')
+    text = "".join(json.dumps(to_wire(m)) + "\n" for m in run_messages)
+    path.write_text(text + '{"v": 2, "type": "telem')
     messages = load_messages(path)
     assert messages == run_messages
 
-    frames = [m for m in messages if m["type"] == "telemetry"]
-    replay = ViserReplay(messages, ScrapeScene.from_params(tiny_params()), port=free_port())
+    recorded = frames(messages)
+    replay = ViserReplay(messages, tiny_scene(), port=free_port())
     try:
-        assert replay.drawing.shown.step == frames[0]["step"]
+        assert replay.drawing.shown.step == recorded[0].step
         browser = ViserClient(replay.port)
         replay.slider.value = 30
-        wait_for(lambda: replay.drawing.shown.step == frames[30]["step"], "frame 30 shown")
+        wait_for(lambda: replay.drawing.shown.step == recorded[30].step, "frame 30 shown")
         joint4 = replay.drawing._arm_joints.frames[3]
-        assert list(joint4.wxyz) == pytest.approx(joint4_wxyz(frames[30]["joints"][3]), abs=1e-6)
-        assert replay.drawing.shown.trail[-1] == pytest.approx(frames[30]["tcp"])
+        assert list(joint4.wxyz) == pytest.approx(joint4_wxyz(recorded[30].joints[3]), abs=1e-6)
+        assert replay.drawing.shown.trail[-1] == pytest.approx(recorded[30].tcp)
         replay.speed.value = 20.0
         replay.playing.value = True
-        wait_for(lambda: replay.drawing.shown.step == frames[-1]["step"], "played to the end")
+        wait_for(lambda: replay.drawing.shown.step == recorded[-1].step, "played to the end")
         wait_for(lambda: not replay.playing.value, "play stops at the end")
         wait_for(lambda: browser.last("SetOrientationMessage", joint4.name) is not None, "the browser follows")
         browser.close()

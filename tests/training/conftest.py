@@ -1,3 +1,5 @@
+from typing import Any
+
 import pytest
 
 from workflows.training.config import build_config
@@ -8,7 +10,7 @@ def tiny_config():
     """Real components, tiny budget: a few hundred steps, small networks, short evaluations."""
 
     def _make(**overrides):
-        base = {
+        base: dict[str, Any] = {
             "steps": 300,
             "hyperparams": {"learning_starts": 100, "batch_size": 32, "net_arch": [32, 32], "buffer_size": 5000},
             "eval": {"every": 150, "episodes": 2},

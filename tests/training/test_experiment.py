@@ -17,6 +17,7 @@ def test_two_seeds_in_parallel_are_aggregated(tmp_path, tiny_config):
     for seed in (0, 1):
         assert (tmp_path / f"seed_{seed}" / "policy.zip").is_file()
         assert json.loads((tmp_path / f"seed_{seed}" / "result.json").read_text())["end"] == "completed"
+        assert (tmp_path / f"seed_{seed}" / "recording.rrd").is_file()  # each seed's CLI records its evaluations
     with Image.open(tmp_path / "curve.png") as image:
         assert image.size[0] > 300 and image.size[1] > 200
     table = (tmp_path / "summary.md").read_text()

@@ -1,5 +1,6 @@
 """Short real training runs: artifacts, round trip, curriculum, stop and kill."""
 
+import contextlib
 import json
 import os
 import signal
@@ -14,16 +15,51 @@ import yaml
 from sb3_contrib import TQC
 
 from workflows.envs.config import START_INSIDE_TOP, START_OUTSIDE
-from workflows.training.artifacts import read_jsonl
+from workflows.files import read_jsonl
 from workflows.training.envs import make_env
 from workflows.training.evaluation import evaluate
 from workflows.training.policy import load_policy
 from workflows.training.trainer import train
 
 
+class CountingObserver:
+    """What watches the evaluation episodes, as the edge would give it (a recording)."""
+
+    def __init__(self) -> None:
+        self.opened: list[tuple[dict, int]] = []
+        self.closed = False
+        self.resets: list[int] = []
+        self.steps = 0
+        self.ends: list[dict] = []
+
+    @contextlib.contextmanager
+    def observe(self, env_kwargs, episodes):
+        self.opened.append((env_kwargs, episodes))
+        try:
+            yield self
+        finally:
+            self.closed = True
+
+    def on_reset(self, env, episode, seed):
+        self.resets.append(episode)
+
+    def on_step(self, env, reward, info):
+        self.steps += 1
+
+    def on_episode_end(self, env, result):
+        self.ends.append(result)
+
+
 def test_short_run_produces_every_artifact(tmp_path, tiny_config):
-    result = train(tiny_config(), tmp_path)
+    watcher = CountingObserver()
+    config = tiny_config(env_kwargs={"scraper": {"length": 0.12}})
+    result = train(config, tmp_path, observe=watcher.observe)
     assert result["end"] == "completed" and result["steps"] == 300
+    # Both evaluations (2 episodes each) went to the observer opened for the run, closed at its end.
+    assert watcher.opened == [(config.env_kwargs, 2)] and watcher.closed
+    assert watcher.resets == [0, 1, 0, 1] and len(watcher.ends) == 4
+    assert watcher.steps == sum(end["length"] for end in watcher.ends)
+    assert not (tmp_path / "recording.rrd").exists()  # recordings are the edge's to make
     for name in (
         "config.yaml",
         "metrics.jsonl",

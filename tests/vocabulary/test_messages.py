@@ -82,7 +82,16 @@ def test_a_malformed_message_says_what_is_wrong(data: object, says: str) -> None
 def test_version_1_recordings_still_read_as_they_were_meant() -> None:
     """Jobs recorded before the vocabulary: an event's own fields flat, a run's result summary-only."""
     event = parse_message(
-        {"v": 1, "type": "event", "t": 1.0, "kind": "vial_rotated", "message": "m", "region": 3, "pass": 0, "angle_rad": 0.26}
+        {
+            "v": 1,
+            "type": "event",
+            "t": 1.0,
+            "kind": "vial_rotated",
+            "message": "m",
+            "region": 3,
+            "pass": 0,
+            "angle_rad": 0.26,
+        }
     )
     assert isinstance(event, EventMessage) and event.data == {"angle_rad": 0.26} and event.region == 3
     result = parse_message({"v": 1, "type": "result", "summary": {"state": "aborted", "reason": "aborted by alice"}})

@@ -26,11 +26,13 @@ function fmtTick(v) {
 }
 
 /**
- * A chart object: chart.el to place in the page; chart.draw({series, bands, hlines, xLabel, yLabel, yMin, yMax}).
+ * A chart object: chart.el to place in the page; chart.draw({series, bands, hlines, xLabel, yLabel, yMin, yMax});
+ * chart.setEmpty(text, {starting}) changes what it says while it has no data.
  * series: [{name, color, points: [[x, y], ...], width, dash}]; bands: [{color, points: [[x, lo, hi], ...]}];
  * hlines: [{y, label, color}] (limit lines). A legend under the chart names the series.
  */
 export function lineChart({ title, xLabel = "", yLabel = "", emptyText = "No data yet" }) {
+  let empty = { text: emptyText, starting: false };
   const root = svg("svg", { class: "chart", role: "img", "aria-label": title });
   const legend = h("ul", { class: "legend" });
   const el = h("figure", { class: "chart-figure" }, root, legend);
@@ -54,7 +56,7 @@ export function lineChart({ title, xLabel = "", yLabel = "", emptyText = "No dat
     for (const b of bands) for (const [x, lo, hi] of b.points) xs.push(x), ys.push(lo, hi);
     for (const line of hlines) ys.push(line.y);
     if (!xs.length) {
-      root.append(svg("text", { x: W / 2, y: H / 2, class: "chart-empty", "text-anchor": "middle" }, emptyText));
+      root.append(svg("text", { x: W / 2, y: H / 2, class: empty.starting ? "chart-empty starting" : "chart-empty", "text-anchor": "middle", "data-testid": "chart-empty" }, empty.text));
       fill(legend);
       return;
     }
@@ -113,8 +115,15 @@ export function lineChart({ title, xLabel = "", yLabel = "", emptyText = "No dat
     );
   }
 
+  /** What an empty chart says: `starting` while the job's worker has sent nothing yet. */
+  function setEmpty(text, { starting = false } = {}) {
+    if (text === empty.text && starting === empty.starting) return;
+    empty = { text, starting };
+    draw(last);
+  }
+
   draw();
-  return { el, draw };
+  return { el, draw, setEmpty };
 }
 
 /**

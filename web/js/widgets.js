@@ -3,6 +3,7 @@
 
 import { ApiError, get, post, TERMINAL } from "./api.js";
 import { fill, fmtBytes, fmtPercent, fmtTime, h } from "./dom.js";
+import { loadMessageSchema, NOTABLE_SEVERITIES, severityOf } from "./messages.js";
 import { canWrite, onUserChange } from "./session.js";
 
 const STATE_WORDS = {
@@ -139,6 +140,52 @@ export function jobActions(job, { onDone = () => {}, onError = () => {} } = {}) 
   return { el, update, dispose: unsubscribe };
 }
 
+export const STARTING_TEXT = "Starting the worker…";
+
+/**
+ * What a job's panels say while its run has said nothing yet: queued, then "Starting the worker…"
+ * (its process starts, imports, builds the simulation: a second or more), then nothing once the
+ * first message of the run came. `onChange(text)` gets "" once the run is heard from; a page calls
+ * `job(record)` with each record and `heard()` on the run's first message.
+ */
+export function startingWatch(job, onChange) {
+  let heard = Object.keys(job.progress || {}).length > 0; // a record with progress: the run has spoken
+  let current = job;
+  let shown = null;
+  const text = () => (heard || TERMINAL.has(current.state) ? "" : current.state === "queued" ? "Queued: waiting for a free slot…" : STARTING_TEXT);
+  const show = () => {
+    const next = text();
+    if (next !== shown) onChange((shown = next));
+  };
+  show();
+  return {
+    heard() {
+      heard = true;
+      show();
+    },
+    job(next) {
+      current = next;
+      if (Object.keys(next.progress || {}).length) heard = true;
+      show();
+    },
+    get waiting() {
+      return text() !== "";
+    },
+  };
+}
+
+/** A notice for the top of a panel, shown while `startingWatch` says something. */
+export function startingNotice() {
+  const el = h("p", { class: "note starting", role: "status", "data-testid": "starting", hidden: true });
+  return {
+    el,
+    set(text) {
+      el.textContent = text;
+      el.hidden = !text;
+    },
+  };
+}
+
 /** The job's events from the store (who acted, when), refreshed on demand; newest at the top. */
 export function eventLog(jobId) {
   const list = h("ol", { class: "event-log", "data-testid": "event-log", reversed: true });
@@ -169,13 +216,16 @@ export function eventLog(jobId) {
     } catch {
       return; // the next refresh tries again
     }
+    const vocabulary = await loadMessageSchema();
     for (const event of events) {
       after = Math.max(after, event.id);
-      const important = ["stuck", "needs_attention", "force_limit", "toppled", "reset_requested", "abort_requested", "reset"].includes(event.kind) || event.data?.to === "needs_attention";
+      // The run's own judgement (the schema's severity of the kind), and a run that waits for a person.
+      const severity = event.data?.to === "needs_attention" ? "error" : severityOf(vocabulary, event.kind);
+      const notable = NOTABLE_SEVERITIES.includes(severity);
       rows.unshift(
         h(
           "li",
-          { class: important ? "important" : "" },
+          { class: notable ? `important severity-${severity}` : "", "data-severity": severity || "unknown" },
           h("time", { datetime: event.created_at }, fmtTime(event.created_at)),
           h("span", { class: "event-kind" }, event.kind.replaceAll("_", " ")),
           event.by ? h("strong", { class: "event-by" }, event.by) : null,

@@ -134,13 +134,6 @@ class StartRegion(_Spec):
                 raise ValueError(f"start region {axis} must stay within 0.3 m of the vial")
         return self
 
-    def interpolate(self, other: StartRegion, fraction: float) -> StartRegion:
-        """The region a fraction of the way from this one to ``other`` (for widening curricula)."""
-        f = min(max(fraction, 0.0), 1.0)
-        low = tuple(a + f * (b - a) for a, b in zip(self.low, other.low, strict=True))
-        high = tuple(a + f * (b - a) for a, b in zip(self.high, other.high, strict=True))
-        return StartRegion(low=low, high=high)  # type: ignore[arg-type]
-
 
 # Experiment I: a fixed start at the top of the vial, inside, a few millimetres off the wall.
 START_INSIDE_TOP = StartRegion(low=(0.0, 0.006, 0.050), high=(0.0, 0.006, 0.050))

@@ -15,7 +15,7 @@ from gymnasium.utils import seeding
 from panda_gym.envs.core import RobotTaskEnv
 
 from workflows.envs.config import START_INSIDE_TOP, START_OUTSIDE, StartRegion, TaskSpec, task_spec
-from workflows.envs.robot import PandaScraper
+from workflows.envs.panda import PandaScraper
 from workflows.envs.sim import ScrapeSim
 from workflows.envs.task import VIAL_POSITION, Scrape
 

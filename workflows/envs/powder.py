@@ -52,9 +52,6 @@ class PowderMap:
         total = self.total_initial
         return float(self.cells.sum() / total) if total > 0 else 0.0
 
-    def sector_of(self, angle: float) -> int:
-        return math.floor((angle + self.sector_width / 2) / self.sector_width) % self.spec.sectors
-
     def swept_cells(self, angle: float, half_width: float, z_from: float, z_to: float) -> tuple[np.ndarray, np.ndarray]:
         """Indices (sectors, bands) of the cells that a blade edge covering ``angle +- half_width``
         touches while its tip moves from height ``z_from`` to ``z_to``."""

@@ -18,7 +18,6 @@ class ScrapeSim(PyBullet):
     def __init__(self, *args: Any, **kwargs: Any) -> None:
         super().__init__(*args, **kwargs)
         cid = self.physics_client._client
-        self.client_id = cid
         self._step_simulation = partial(pybullet.stepSimulation, physicsClientId=cid)
         self.get_link_state = partial(pybullet.getLinkState, physicsClientId=cid)
         self.get_contact_points = partial(pybullet.getContactPoints, physicsClientId=cid)

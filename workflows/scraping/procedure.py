@@ -18,10 +18,21 @@ from typing import Any
 
 import numpy as np
 
+from workflows.messages import (
+    Command,
+    CommandName,
+    EventKind,
+    EventMessage,
+    HeartbeatMessage,
+    Message,
+    PowderMessage,
+    ProgressMessage,
+    StateMessage,
+    TelemetryMessage,
+)
+from workflows.protocols import CommandQueue, CommandSource, Policy, Sink, null_sink
+from workflows.robots.interface import Feedback, ScrapingRobot
 from workflows.scraping.params import RegionSelection, ScrapeParams
-from workflows.scraping.protocol import CommandQueue, Sink, message
-from workflows.scraping.robot import Feedback, ScrapingRobot
-from workflows.training.evaluation import Policy
 
 PASS_STEPS = 50
 RETREAT_STEPS = 80
@@ -43,6 +54,9 @@ class RunState(StrEnum):
 
 
 TERMINAL = {RunState.succeeded, RunState.failed, RunState.aborted}
+
+# Events that answer a command: they say who sent it (None when the command did not say).
+_BY_WHOM = frozenset({EventKind.reset, EventKind.abort, EventKind.command_ignored})
 
 
 @dataclass
@@ -70,12 +84,51 @@ class _Outcome:
 @dataclass
 class RunRecord:
     passes: list[PassResult] = field(default_factory=list)
-    events: list[dict[str, Any]] = field(default_factory=list)
     skipped_regions: list[int] = field(default_factory=list)
 
 
+class EventLog:
+    """A sink that passes every message on to ``sink`` and keeps each event, in the shape of a
+    run's summary (``kind``, ``message``, ``region``, ``pass``, ``sim_time``, ``wall_time``, the
+    event's ``by`` and ``data`` beside them).
+
+    A run and the robot wrappers that report events of their own (a fault injector) share one, so
+    that the summary lists every event of the run in the order it happened.
+    """
+
+    def __init__(self, sink: Sink = null_sink) -> None:
+        self.sink = sink
+        self.events: list[dict[str, Any]] = []
+
+    def __call__(self, msg: Message, /) -> None:
+        if isinstance(msg, EventMessage):
+            self.events.append(event_record(msg))
+        self.sink(msg)
+
+
+def event_record(event: EventMessage) -> dict[str, Any]:
+    """An event as a run's summary lists it (the job's result over REST): its extras flat."""
+    record: dict[str, Any] = {
+        "kind": event.kind.value,
+        "message": event.message,
+        "region": event.region,
+        "pass": event.pass_index,
+        "sim_time": event.sim_time,
+        "wall_time": event.wall_time,
+    }
+    if "by" in event.model_fields_set:
+        record["by"] = event.by
+    return {**record, **event.data}
+
+
 class ScrapingRun:
-    """Drives a :class:`ScrapingRobot` through the procedure; talks the protocol of ``protocol.py``."""
+    """Drives a :class:`ScrapingRobot` through the procedure, telling ``sink`` what happens (typed
+    messages of :mod:`workflows.messages`) and taking abort and reset from ``commands``.
+
+    :meth:`run` returns the run's summary; the job's one result message is the edge's to send
+    (``workflows/jobs.py``). Pass an :class:`EventLog` as ``sink`` to share it with a robot wrapper
+    that reports events of its own: the summary then lists those too.
+    """
 
     def __init__(
         self,
@@ -83,21 +136,21 @@ class ScrapingRun:
         robot: ScrapingRobot,
         policy: Policy,
         sink: Sink | None = None,
-        commands: CommandQueue | None = None,
+        commands: CommandSource | None = None,
         telemetry_every: int = 1,
     ) -> None:
         self.params = params
         self.robot = robot
         self.policy = policy
-        self.sink = sink or (lambda _msg: None)
-        self.commands = commands or CommandQueue()
+        self.log = sink if isinstance(sink, EventLog) else EventLog(sink or null_sink)
+        self.sink: Sink = self.log
+        self.commands: CommandSource = commands or CommandQueue()
         self.telemetry_every = telemetry_every
         self.state = RunState.starting
         self.reason = ""
         self.record = RunRecord()
         self.region = 0
         self.pass_index = 0
-        self._fired_faults: set[tuple[int, int]] = set()
         self._step_count = 0
         self._started = time.monotonic()
 
@@ -105,30 +158,31 @@ class ScrapingRun:
     def _set_state(self, state: RunState, reason: str = "") -> None:
         self.state = state
         self.reason = reason
-        self.sink(message("state", state=state.value, reason=reason, region=self.region, **{"pass": self.pass_index}))
+        self.sink(StateMessage(state=state.value, reason=reason, region=self.region, pass_index=self.pass_index))
 
-    def _event(self, kind: str, text: str, **fields: Any) -> None:
-        event = {
-            "kind": kind,
-            "message": text,
-            "region": self.region,
-            "pass": self.pass_index,
-            "sim_time": round(self._step_count * self.robot.control_period, 3),
-            "wall_time": time.time(),
-            **fields,
-        }
-        self.record.events.append(event)
-        self.sink(message("event", **event))
+    def _event(self, kind: EventKind, text: str, by: str | None = None, **data: Any) -> None:
+        fields: dict[str, Any] = {"by": by} if kind in _BY_WHOM else {}
+        self.sink(
+            EventMessage(
+                kind=kind,
+                message=text,
+                region=self.region,
+                pass_index=self.pass_index,
+                sim_time=round(self._step_count * self.robot.control_period, 3),
+                wall_time=time.time(),
+                data=data,
+                **fields,
+            )
+        )
 
     def _progress(self) -> None:
         self.sink(
-            message(
-                "progress",
+            ProgressMessage(
                 region=self.region,
+                pass_index=self.pass_index,
                 regions=self.params.regions,
                 passes=self.params.passes,
                 powder_recovered=self.powder_recovered(),
-                **{"pass": self.pass_index},
             )
         )
 
@@ -137,8 +191,7 @@ class ScrapingRun:
         if self._step_count % self.telemetry_every:
             return
         self.sink(
-            message(
-                "telemetry",
+            TelemetryMessage(
                 step=self._step_count,
                 sim_time=round(self._step_count * self.robot.control_period, 3),
                 joints=[round(float(q), 5) for q in fb.joint_angles],
@@ -148,7 +201,7 @@ class ScrapingRun:
                 contact=fb.wall_contact,
                 goal=[round(float(x), 6) for x in fb.observation["desired_goal"]],
                 region=self.region,
-                **{"pass": self.pass_index},
+                pass_index=self.pass_index,
             )
         )
 
@@ -166,11 +219,11 @@ class ScrapingRun:
             self._turn_vial_to(region)
             if self._clean(region):
                 self.record.skipped_regions.append(region)
-                self._event("region_skipped", f"region {region + 1} holds no powder: skipped")
+                self._event(EventKind.region_skipped, f"region {region + 1} holds no powder: skipped")
                 continue
             self._set_state(RunState.taking_tool)
             self.robot.take_tool()
-            self._event("tool_taken", "scraper taken from its holder")
+            self._event(EventKind.tool_taken, "scraper taken from its holder")
             pass_index = 0
             resumed = False
             while pass_index < self.params.passes:
@@ -187,7 +240,7 @@ class ScrapingRun:
                 break
             self._set_state(RunState.returning_tool)
             self.robot.return_tool()
-            self._event("tool_returned", "scraper back in its holder")
+            self._event(EventKind.tool_returned, "scraper back in its holder")
         if outcome.end == "aborted":
             final, reason = RunState.aborted, outcome.reason
         elif outcome.end == "failed":
@@ -195,9 +248,7 @@ class ScrapingRun:
         else:
             final, reason = RunState.succeeded, "all selected regions scraped"
         self._set_state(final, reason)
-        summary = self.summary()
-        self.sink(message("result", summary=summary))
-        return summary
+        return self.summary()
 
     def _regions(self) -> list[int]:
         return list(self.params.only_regions) if self.params.only_regions else list(range(self.params.regions))
@@ -209,7 +260,7 @@ class ScrapingRun:
         if abs(delta) > 1e-9:
             self._set_state(RunState.rotating)
             self.robot.rotate_vial(delta)
-            self._event("vial_rotated", f"vial turned to region {region + 1}", angle_rad=round(delta, 6))
+            self._event(EventKind.vial_rotated, f"vial turned to region {region + 1}", angle_rad=round(delta, 6))
 
     def region_sectors(self, region: int) -> np.ndarray:
         """Powder-map sectors whose centre lies in this region (both in the vial's frame)."""
@@ -230,23 +281,17 @@ class ScrapingRun:
 
     def _pass(self, region: int, pass_index: int, resumed: bool) -> _Outcome:
         params = self.params
-        fb = self.robot.start_pass(seed=params.seed * 100_003 + region * 1_000 + pass_index)
+        seed = params.seed * 100_003 + region * 1_000 + pass_index
+        fb = self.robot.start_pass(seed, region, pass_index)
         self._set_state(RunState.scraping)
         self._progress()
         steps = contact = 0
         peak = peak_z = removed = 0.0
         cut: str | None = None
-        fault = next((f for f in params.faults if (f.region, f.pass_index) == (region, pass_index)), None)
-        for step in range(PASS_STEPS):
+        for _ in range(PASS_STEPS):
             command = self._command()
             if command is not None:
                 return command
-            if fault and (region, pass_index) not in self._fired_faults and step == fault.after_steps:
-                self._fired_faults.add((region, pass_index))
-                jam = getattr(self.robot, "jam_tool", None)
-                if jam is not None:
-                    jam()
-                    self._event("fault_injected", "simulated fault: the scraper jams in the vial")
             action, _ = self.policy.predict(fb.observation, deterministic=True)
             fb = self.robot.step(action)
             self._telemetry(fb)
@@ -260,7 +305,7 @@ class ScrapingRun:
             if fz > params.force_limit_n:
                 cut = "force_limit"
                 self._event(
-                    "force_limit",
+                    EventKind.force_limit,
                     f"|Fz| {fz:.1f} N over the {params.force_limit_n:.0f} N limit: pass cut, retreating",
                     force_n=round(fz, 2),
                 )
@@ -268,7 +313,7 @@ class ScrapingRun:
             if params.total_force_limit_n is not None and magnitude > params.total_force_limit_n:
                 cut = "total_force_limit"
                 self._event(
-                    "total_force_limit",
+                    EventKind.total_force_limit,
                     f"|F| {magnitude:.1f} N over the {params.total_force_limit_n:.0f} N limit: pass cut, retreating",
                     force_n=round(magnitude, 2),
                 )
@@ -290,7 +335,7 @@ class ScrapingRun:
         outcome = self._retreat()
         if outcome.end != "reset":
             self.record.passes.append(result)
-        self.sink(message("powder", cells=np.round(self.robot.powder_map(), 4).tolist()))
+        self.sink(PowderMessage(cells=np.round(self.robot.powder_map(), 4).tolist()))
         return outcome
 
     def _retreat(self) -> _Outcome:
@@ -319,7 +364,7 @@ class ScrapingRun:
         tilt = math.degrees(fb.vial_tilt)
         limit = self.params.topple_angle_deg
         reason = f"vial toppled: tilted {tilt:.0f} degrees (limit {limit:.0f}); stand it up, preferably in a rack"
-        self._event("vial_toppled", reason, tilt_deg=round(tilt, 1))
+        self._event(EventKind.vial_toppled, reason, tilt_deg=round(tilt, 1))
         self.robot.hold()
         return _Outcome("failed", reason)
 
@@ -331,7 +376,7 @@ class ScrapingRun:
             f"move it for {self.params.stuck_timeout_s:.1f} s (force {float(np.linalg.norm(fb.force)):.0f} N). "
             "Free the scraper by hand, then send reset (or abort)."
         )
-        self._event("stuck", reason, force_n=round(float(np.linalg.norm(fb.force)), 2))
+        self._event(EventKind.stuck, reason, force_n=round(float(np.linalg.norm(fb.force)), 2))
         self._set_state(RunState.needs_attention, reason)
         last_beat = 0.0
         while True:
@@ -339,32 +384,29 @@ class ScrapingRun:
             if command is None:
                 if time.monotonic() - last_beat > 1.0:
                     last_beat = time.monotonic()
-                    self.sink(message("heartbeat", state=self.state.value))
+                    self.sink(HeartbeatMessage(state=self.state.value))
                 continue
-            if command["cmd"] == "reset":
+            if command.cmd is CommandName.reset:
                 self._event(
-                    "reset",
+                    EventKind.reset,
                     "operator freed the scraper; re-homing and resuming the interrupted pass",
-                    by=command.get("by"),
+                    by=command.by,
                 )
-                freed = getattr(self.robot, "free_tool", None)
-                if freed is not None:
-                    freed()
                 self.robot.rehome()
                 return _Outcome("reset")
-            if command["cmd"] == "abort":
+            if command.cmd is CommandName.abort:
                 return self._abort(command, can_retreat=False)
 
     def _command(self) -> _Outcome | None:
         for command in self.commands.poll():
-            if command["cmd"] == "abort":
+            if command.cmd is CommandName.abort:
                 return self._abort(command, can_retreat=True)
-            if command["cmd"] == "reset":
-                self._event("command_ignored", "reset ignored: the run does not need attention", by=command.get("by"))
+            if command.cmd is CommandName.reset:
+                self._event(EventKind.command_ignored, "reset ignored: the run does not need attention", by=command.by)
         return None
 
-    def _abort(self, command: dict[str, Any], can_retreat: bool) -> _Outcome:
-        self._event("abort", "abort requested: stopping safely", by=command.get("by"))
+    def _abort(self, command: Command, can_retreat: bool) -> _Outcome:
+        self._event(EventKind.abort, "abort requested: stopping safely", by=command.by)
         if can_retreat:
             self._set_state(RunState.retreating, "abort")
             for _ in range(RETREAT_STEPS):
@@ -373,12 +415,13 @@ class ScrapingRun:
                 if self.robot.distance_to_start() < AT_START:
                     break
         else:
-            self._event("retreat_skipped", "the scraper is stuck: no retreat; free it by hand")
+            self._event(EventKind.retreat_skipped, "the scraper is stuck: no retreat; free it by hand")
         self.robot.hold()
         self._set_state(RunState.returning_tool)
         self.robot.return_tool()
-        self._event("tool_returned", "scraper back in its holder" if can_retreat else "scraper left for the operator")
-        return _Outcome("aborted", f"aborted by {command.get('by') or 'operator'}")
+        returned = "scraper back in its holder" if can_retreat else "scraper left for the operator"
+        self._event(EventKind.tool_returned, returned)
+        return _Outcome("aborted", f"aborted by {command.by or 'operator'}")
 
     # -- results ----------------------------------------------------------------------------------
     def summary(self) -> dict[str, Any]:
@@ -406,6 +449,6 @@ class ScrapingRun:
             "control_steps": self._step_count,
             "per_region": [regions[r] for r in sorted(regions)],
             "per_pass": [asdict(p) for p in self.record.passes],
-            "events": self.record.events,
+            "events": self.log.events,
             "params": self.params.model_dump(mode="json", by_alias=True),
         }

@@ -1,36 +1,82 @@
 """Live telemetry and replay of scraping runs and evaluation episodes: a Rerun recording (file and
-gRPC stream) and a viser 3D view, both fed the protocol's messages through a non-blocking sink.
+gRPC stream) and a viser 3D view, both fed a run's typed messages through a non-blocking sink.
 
-    recorder = recorder_for_scrape(params, job_dir / "recording.rrd", grpc_url="rerun+http://127.0.0.1:9876/proxy")
-    view = view_for_scrape(params, port=8081)
-    run_scrape(params, sink=protocol_sink, telemetry=fan_out(recorder.sink, view.sink))
+A job's telemetry, as the edge (``workflows/jobs.py``) wires it: the recorder and the views run in
+child processes that start in the background, so the run starts at once::
+
+    with run_telemetry(ScrapeScene.for_run(params), run_dir, name="scrape 42") as telemetry:
+        run_scrape(params, sink=sink, telemetry=telemetry)
+        telemetry.finish_recording()
+
+In the run's own process instead (a test, a notebook)::
+
+    recorder = RerunRecorder(job_dir / "recording.rrd", scene=ScrapeScene.for_run(params))
+    view = ViserView(ScrapeScene.for_run(params), port=8081)
+    run_scrape(params, telemetry=fan_out([recorder.sink, view.sink]))  # workflows.protocols.fan_out
     recorder.close(); view.close()
 
-Either can run in a child process instead, off the run's interpreter:
-``SubprocessConsumer(recorder_for_scrape, params, path, grpc_url=...)``. Replay of a finished job:
-``replay_for_scrape(params, load_messages(job_dir / "messages.jsonl"), port=8082)``.
+Replay of a finished job: ``ViserReplay(load_messages(job_dir / "messages.jsonl"), scene, port=8082)``.
+
+The names below are loaded when first used: importing this package loads neither rerun nor viser.
 """
 
-from workflows.telemetry.consumer import BackgroundConsumer, fan_out, feed
-from workflows.telemetry.evaluation_feed import EvaluationFeed
-from workflows.telemetry.messages import load_messages
-from workflows.telemetry.rerun_recording import RerunRecorder, recorder_for_scrape
-from workflows.telemetry.scene import ScrapeScene
-from workflows.telemetry.subprocess_host import SubprocessConsumer
-from workflows.telemetry.viser_view import ViserReplay, ViserView, replay_for_scrape, view_for_scrape
+from __future__ import annotations
+
+import importlib
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    from workflows.telemetry.consumer import BackgroundConsumer, feed
+    from workflows.telemetry.evaluation_feed import EvaluationFeed
+    from workflows.telemetry.job import RunTelemetry, run_telemetry
+    from workflows.telemetry.messages import load_messages
+    from workflows.telemetry.rerun_recording import RerunRecorder, recorder_for_scrape
+    from workflows.telemetry.scene import ScrapeScene
+    from workflows.telemetry.subprocess_host import SubprocessConsumer
+    from workflows.telemetry.viser_view import ViserReplay, ViserView, replay_for_scrape, view_for_scrape
+
+_WHERE = {
+    "BackgroundConsumer": "consumer",
+    "feed": "consumer",
+    "EvaluationFeed": "evaluation_feed",
+    "RunTelemetry": "job",
+    "run_telemetry": "job",
+    "load_messages": "messages",
+    "RerunRecorder": "rerun_recording",
+    "recorder_for_scrape": "rerun_recording",
+    "ScrapeScene": "scene",
+    "SubprocessConsumer": "subprocess_host",
+    "ViserReplay": "viser_view",
+    "ViserView": "viser_view",
+    "replay_for_scrape": "viser_view",
+    "view_for_scrape": "viser_view",
+}
 
 __all__ = [
     "BackgroundConsumer",
     "EvaluationFeed",
     "RerunRecorder",
+    "RunTelemetry",
     "ScrapeScene",
     "SubprocessConsumer",
     "ViserReplay",
     "ViserView",
-    "fan_out",
     "feed",
     "load_messages",
     "recorder_for_scrape",
     "replay_for_scrape",
+    "run_telemetry",
     "view_for_scrape",
 ]
+
+
+def __getattr__(name: str) -> Any:
+    if name not in _WHERE:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    value = getattr(importlib.import_module(f"{__name__}.{_WHERE[name]}"), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__() -> list[str]:
+    return __all__

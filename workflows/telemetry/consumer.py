@@ -1,4 +1,4 @@
-"""A consumer of protocol messages that never holds up the run feeding it.
+"""A consumer of a run's messages that never holds up the run feeding it.
 
 ``sink(msg)`` only puts the message on a bounded queue and returns; a background thread takes
 messages off in batches and hands them to ``handle``. When the queue is full (a stalled writer, a
@@ -15,11 +15,10 @@ from collections import Counter
 from collections.abc import Callable, Iterable
 from typing import Any
 
-from workflows.scraping.protocol import Sink
+from workflows.messages import Message
+from workflows.protocols import Sink
 
 logger = logging.getLogger(__name__)
-
-Message = dict[str, Any]
 
 _CLOSE = object()  # wakes the worker for its last batch
 
@@ -61,16 +60,22 @@ class BackgroundConsumer:
             self._thread.start()
 
     # -- producer side (the run's thread) ---------------------------------------------------------
-    def sink(self, msg: Message) -> None:
+    def sink(self, msg: Message, /) -> None:
         """Queue one message; returns at once (drops it when the queue is full or closed)."""
         if self._closed:
             return
         try:
             self._queue.put_nowait(msg)
         except queue.Full:
-            self.dropped[str(msg.get("type"))] += 1
+            self.dropped[msg.type] += 1
 
     __call__ = sink
+
+    def put(self, msg: Message) -> None:
+        """Queue one message, waiting for room: for a host with a buffer of its own before this one
+        (a telemetry process reading its pipe), where waiting holds up nobody's run."""
+        if not self._closed:
+            self._queue.put(msg)
 
     @property
     def dropped_total(self) -> int:
@@ -142,7 +147,8 @@ class BackgroundConsumer:
             if batch:
                 self._guarded(self.handle, batch)
                 self.handled += len(batch)
-                next_batch = time.monotonic() + self._batch_interval_s
+                # A full batch: more is waiting (a consumer catching up after a late start), take it now.
+                next_batch = time.monotonic() + (self._batch_interval_s if len(batch) < self._max_batch else 0.0)
             if time.monotonic() >= next_tick or not running:
                 self._guarded(self.tick)
                 next_tick = time.monotonic() + self._tick_s
@@ -157,17 +163,6 @@ class BackgroundConsumer:
                 logger.exception("%s failed on a batch; the run goes on", self._thread.name)
         finally:
             self.busy_s += time.thread_time() - start
-
-
-def fan_out(*sinks: Sink | None) -> Sink:
-    """One sink that passes each message to every given sink (``None`` entries are skipped)."""
-    targets = [s for s in sinks if s is not None]
-
-    def send(msg: Message) -> None:
-        for target in targets:
-            target(msg)
-
-    return send
 
 
 def feed(consumer: Sink, messages: Iterable[Message]) -> None:

@@ -1,8 +1,8 @@
-"""Evaluation episodes as protocol messages, so that the same recorder and view show them.
+"""Evaluation episodes as run messages, so that the same recorder and view show them.
 
 :class:`EvaluationFeed` is the ``observer`` of :func:`workflows.training.evaluation.evaluate`: each
-step becomes a ``telemetry`` frame (with ``reward``, ``goal`` and ``episode``; ``pass`` is the
-episode, ``region`` 0), each episode start a ``progress`` message and the powder map, each end an
+step becomes a telemetry frame (with ``reward``, ``goal`` and ``episode``; the pass is the
+episode, the region 0), each episode start a progress message and the powder map, each end an
 ``episode_end`` event. The simulation is read through ``env.unwrapped`` (a ``ScrapeEnv``), so the
 agent's view of the observation (centimetres, ``workflows/training/envs.py``) does not matter.
 """
@@ -15,11 +15,19 @@ import gymnasium as gym
 import numpy as np
 
 from workflows.envs.env import ScrapeEnv
-from workflows.scraping.protocol import Sink, message
+from workflows.messages import (
+    EventKind,
+    EventMessage,
+    PowderMessage,
+    ProgressMessage,
+    StateMessage,
+    TelemetryMessage,
+)
+from workflows.protocols import Sink
 
 
 class EvaluationFeed:
-    """Turns evaluation episodes into protocol messages for ``sink`` (a recorder's or view's)."""
+    """Turns evaluation episodes into run messages for ``sink`` (a recorder's or view's)."""
 
     def __init__(self, sink: Sink, episodes: int | None = None) -> None:
         self.sink = sink
@@ -37,26 +45,24 @@ class EvaluationFeed:
     def on_reset(self, env: gym.Env, episode: int, seed: int) -> None:
         self.episode = episode
         scene = self._scene(env)
-        self.sink(message("state", state="evaluating", reason=f"episode {episode + 1}, seed {seed}"))
+        self.sink(StateMessage(state="evaluating", reason=f"episode {episode + 1}, seed {seed}"))
         self.sink(
-            message(
-                "progress",
+            ProgressMessage(
                 region=0,
+                pass_index=episode,
                 regions=1,
                 passes=self.episodes or episode + 1,
                 powder_recovered=1.0 - scene.task.powder.remaining_fraction(),
-                **{"pass": episode},
             )
         )
-        self.sink(message("powder", cells=np.round(scene.task.powder.cells, 4).tolist()))
+        self.sink(PowderMessage(cells=np.round(scene.task.powder.cells, 4).tolist()))
 
     def on_step(self, env: gym.Env, reward: float, info: dict[str, Any]) -> None:
         scene = self._scene(env)
         robot = scene.robot
         self.step += 1
         self.sink(
-            message(
-                "telemetry",
+            TelemetryMessage(
                 step=self.step,
                 sim_time=round(self.step * scene.sim.dt, 3),
                 joints=[round(float(q), 5) for q in robot.get_joint_angles()[:7]],
@@ -69,7 +75,7 @@ class EvaluationFeed:
                 vial_rotation=float(scene.task.vial_rotation),
                 episode=self.episode,
                 region=0,
-                **{"pass": self.episode},
+                pass_index=self.episode,
             )
         )
 
@@ -77,12 +83,16 @@ class EvaluationFeed:
         scene = self._scene(env)
         outcome = "success" if result.get("success") else "no success"
         self.sink(
-            message(
-                "event",
-                kind="episode_end",
+            EventMessage(
+                kind=EventKind.episode_end,
                 message=f"episode {self.episode + 1}: {outcome}, return {float(result.get('return', 0.0)):.2f}",
                 sim_time=round(self.step * scene.sim.dt, 3),
-                **{k: v for k, v in result.items() if k != "message"},
+                data={k: _plain(v) for k, v in result.items() if k != "message"},
             )
         )
-        self.sink(message("powder", cells=np.round(scene.task.powder.cells, 4).tolist()))
+        self.sink(PowderMessage(cells=np.round(scene.task.powder.cells, 4).tolist()))
+
+
+def _plain(value: Any) -> Any:
+    """A numpy scalar as the Python number it holds (an event's data crosses as JSON)."""
+    return value.item() if isinstance(value, np.generic) else value

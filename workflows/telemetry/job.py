@@ -5,6 +5,11 @@ interpreter only batches messages into pipes (no thread of its own: see subproce
 Configured by the environment the service gives the worker: ``SCRAPELAB_RERUN_GRPC`` (the live
 viewer's gRPC proxy URL), ``SCRAPELAB_VISER_HOST`` and ``SCRAPELAB_VISER_PORT`` (where the 3D view
 listens). Without them a run still writes its recording.
+
+The run starts at once: the children import rerun and viser and set up in the background while
+the run's first messages wait for them, in their pipes and a bounded backlog (about 30 000 frames:
+some 50 s of a simulated run, where a child starts in one or two), and the recording still holds
+the run from its first frame. This module imports neither rerun nor viser.
 """
 
 from __future__ import annotations
@@ -17,12 +22,10 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
-from workflows.scraping.params import ScrapeParams
-from workflows.scraping.protocol import Sink
-from workflows.telemetry.consumer import fan_out
-from workflows.telemetry.rerun_recording import recorder_for_scrape
-from workflows.telemetry.subprocess_host import SubprocessConsumer, close_all
-from workflows.telemetry.viser_view import view_for_scrape
+from workflows.messages import Message, TelemetryMessage
+from workflows.protocols import Sink, fan_out
+from workflows.telemetry.scene import ScrapeScene
+from workflows.telemetry.subprocess_host import RECORDER, VIEW, SubprocessConsumer, close_all
 
 logger = logging.getLogger(__name__)
 
@@ -41,15 +44,20 @@ class RunTelemetry:
     def __init__(self, recording: SubprocessConsumer, live: list[SubprocessConsumer]) -> None:
         self._recording = recording
         self._live = live
-        self._send = fan_out(recording.sink, thinned(fan_out(*(consumer.sink for consumer in live)), LIVE_FRAMES_PER_S))
+        previews = thinned(fan_out(consumer.sink for consumer in live), LIVE_FRAMES_PER_S)
+        self._send = fan_out([recording.sink, previews])
 
-    def __call__(self, msg: dict[str, Any]) -> None:
+    def __call__(self, msg: Message, /) -> None:
         self._send(msg)  # after finish_recording, to the live views only
 
     def finish_recording(self) -> None:
         """Write what is left of the recording and close its file (waits for that: a few tenths of
-        a second; its process exits meanwhile, and :meth:`close` waits for it)."""
+        a second, or, after a run shorter than its start, until the recorder has started and written
+        it all; its process exits meanwhile, and :meth:`close` waits for it). Raises RuntimeError if
+        the recorder could not start: the run has no recording."""
         self._recording.finish()
+        if self._recording.error is not None:
+            raise RuntimeError(f"the run's recording could not be written: {self._recording.error}")
 
     def close(self) -> None:
         close_all([self._recording, *self._live])
@@ -57,38 +65,29 @@ class RunTelemetry:
 
 @contextlib.contextmanager
 def run_telemetry(
-    params: ScrapeParams, run_dir: Path, name: str, recording_id: str | None = None
+    scene: ScrapeScene, run_dir: Path, name: str, recording_id: str | None = None
 ) -> Iterator[RunTelemetry]:
-    """A sink for the run's messages: recording (always) and live views (where configured)."""
+    """A sink for the run's messages: recording (always) and live views (where configured).
+
+    Returns at once (the telemetry processes start in the background, see the module's doc)."""
     options: dict[str, Any] = {"name": name}
     if recording_id:
         options["recording_id"] = recording_id
     # The file gets every frame; the live views a preview of at most LIVE_FRAMES_PER_S, which is
     # all a screen shows and keeps their cost off the run (a simulated run is 15x real time).
-    # The children start at once and set up side by side (imports, meshes): a job waits for the
-    # slowest, not for the sum.
-    recording = SubprocessConsumer(recorder_for_scrape, params, run_dir / RECORDING, wait=False, **options)
+    recording = SubprocessConsumer(RECORDER, run_dir / RECORDING, scene=scene, wait=False, **options)
     live: list[SubprocessConsumer] = []
-    grpc_url = os.environ.get("SCRAPELAB_RERUN_GRPC")
-    if grpc_url:
-        live.append(SubprocessConsumer(recorder_for_scrape, params, None, grpc_url=grpc_url, wait=False, **options))
-    port = os.environ.get("SCRAPELAB_VISER_PORT")
-    view: SubprocessConsumer | None = None
-    if port:
-        host = os.environ.get("SCRAPELAB_VISER_HOST", "127.0.0.1")
-        view = SubprocessConsumer(view_for_scrape, params, host=host, port=int(port), wait=False)
     try:
-        recording.ready()
-        for consumer in live:
-            consumer.ready()
+        grpc_url = os.environ.get("SCRAPELAB_RERUN_GRPC")
+        if grpc_url:
+            live.append(SubprocessConsumer(RECORDER, None, scene=scene, grpc_url=grpc_url, wait=False, **options))
+        port = os.environ.get("SCRAPELAB_VISER_PORT")
+        if port:  # a 3D view is a convenience: one that cannot start is logged, and the run goes on
+            host = os.environ.get("SCRAPELAB_VISER_HOST", "127.0.0.1")
+            live.append(SubprocessConsumer(VIEW, scene, host=host, port=int(port), wait=False))
     except BaseException:
-        close_all([recording, *live, *([view] if view else [])])
+        close_all([recording, *live])
         raise
-    if view is not None:
-        try:
-            live.append(view.ready())
-        except RuntimeError as err:  # a 3D view is a convenience: the run goes on without it
-            logger.warning("no viser view: %s", err)
     telemetry = RunTelemetry(recording, live)
     try:
         yield telemetry
@@ -101,9 +100,9 @@ def thinned(sink: Sink, frames_per_s: float) -> Sink:
     period = 1.0 / frames_per_s
     last = float("-inf")
 
-    def send(msg: dict[str, Any]) -> None:
+    def send(msg: Message, /) -> None:
         nonlocal last
-        if msg.get("type") == "telemetry":
+        if isinstance(msg, TelemetryMessage):
             now = time.monotonic()
             if now - last < period:
                 return
@@ -111,8 +110,3 @@ def thinned(sink: Sink, frames_per_s: float) -> Sink:
         sink(msg)
 
     return send
-
-
-def scene_params(env_kwargs: dict[str, Any]) -> ScrapeParams:
-    """The scene of an evaluation's or a training run's environment, for its recording."""
-    return ScrapeParams.model_validate({k: env_kwargs[k] for k in ("vial", "scraper", "powder") if k in env_kwargs})

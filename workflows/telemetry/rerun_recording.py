@@ -1,4 +1,4 @@
-"""A Rerun recording of a scraping run (or of evaluation episodes), from its protocol messages.
+"""A Rerun recording of a scraping run (or of evaluation episodes), from its messages.
 
 The recording goes to an ``.rrd`` file and, at the same time, optionally to a Rerun gRPC server (the
 service's, e.g. ``rerun+http://127.0.0.1:9876/proxy``). File and stream are two recording streams
@@ -7,8 +7,9 @@ with the same recording id: a missing or slow server never holds up the file.
 What it holds (entity paths in :mod:`workflows.telemetry.rerun_layout`): the robot as its URDF with
 a transform per moving joint and control step, the tool centre point with a trail, the force as an
 arrow, the vial with its powder map as vertex colours, the zone the goals are drawn from; ``Fx``,
-``Fy``, ``Fz`` and ``|F|`` with the force limit as a line, the contact flag, the reward (evaluation
-episodes), region and pass, progress and powder recovered; state changes and events as text logs.
+``Fy``, ``Fz`` and ``|F|`` with the force limit (where the run has one) as a line, the contact
+flag, the reward (evaluation episodes), region and pass, progress and powder recovered; state
+changes and events as text logs (an event at its kind's severity).
 Timelines: ``step`` (control steps) and ``sim_time`` (simulated seconds).
 
 .. warning:: Telemetry frames are written in columns, one batch per wake-up of the worker thread,
@@ -32,15 +33,25 @@ from typing import Any
 import numpy as np
 import rerun as rr
 
-from workflows.scraping.params import ScrapeParams
+from workflows.messages import (
+    EventMessage,
+    Message,
+    PowderMessage,
+    ProgressMessage,
+    ResultMessage,
+    Severity,
+    StateMessage,
+    TelemetryMessage,
+)
 from workflows.telemetry import rerun_layout as paths
-from workflows.telemetry.consumer import BackgroundConsumer, Message
+from workflows.telemetry.consumer import BackgroundConsumer
 from workflows.telemetry.scene import (
     ARM_JOINT_NAMES,
     FINGER_JOINT_NAMES,
     GLASS_RGBA,
     ROBOT_BASE,
     ScrapeScene,
+    ScrapeSetup,
     VialTracker,
     powder_colours,
 )
@@ -51,17 +62,22 @@ APPLICATION_ID = "scrapelab"
 FORCE_ARROW_M_PER_N = 0.002  # 10 N draws as a 2 cm arrow
 POWDER_LINE = (236, 168, 52)
 TRAIL_EVERY = 5  # control steps between two trail strips
-_WARN_EVENTS = frozenset({"force_limit", "total_force_limit", "stuck", "abort", "fault_injected", "bad_command"})
-_ERROR_EVENTS = frozenset({"vial_toppled"})
+_LEVEL = {
+    Severity.info: rr.TextLogLevel.INFO,
+    Severity.warning: rr.TextLogLevel.WARN,
+    Severity.error: rr.TextLogLevel.ERROR,
+}
+_FORCE_COLOURS = [(230, 80, 80), (80, 180, 80), (70, 120, 230), (40, 40, 40), (200, 0, 0)]
 _WARN_STATES = frozenset({"needs_attention", "aborted"})
+_ERROR_STATES = frozenset({"failed"})
 
 
 class RerunRecorder(BackgroundConsumer):
-    """Consumes protocol messages (``state``, ``event``, ``progress``, ``telemetry``, ``powder``,
-    ``result``; ``heartbeat`` is ignored) through the non-blocking :meth:`sink`; writes them to
-    ``path`` and, with ``grpc_url``, streams them to a Rerun gRPC server.
+    """Consumes a run's messages (state, event, progress, telemetry, powder, result; the others are
+    ignored) through the non-blocking :meth:`sink`; writes them to ``path`` and, with ``grpc_url``,
+    streams them to a Rerun gRPC server.
 
-    Telemetry frames may carry ``reward`` and ``goal`` (evaluation episodes do). Call :meth:`close`
+    Telemetry frames may carry ``reward`` (evaluation episodes do). Call :meth:`close`
     at the end: it writes what is queued and finalises the file (with its footer).
 
     ``batch_interval_s``: frames are written at most this often, so a live viewer lags by about
@@ -91,7 +107,7 @@ class RerunRecorder(BackgroundConsumer):
         )
         self.path = Path(path) if path is not None else None
         self.grpc_url = grpc_url
-        self.scene = scene or ScrapeScene.from_params(ScrapeParams())
+        self.scene = scene or ScrapeScene()
         self.recording_id = recording_id or uuid.uuid4().hex
         self.frames_written = 0
         self.frames_flushed = 0  # frames in the file for sure: what a run killed now would keep
@@ -163,15 +179,11 @@ class RerunRecorder(BackgroundConsumer):
             static=True,
         )
         self._log(paths.TCP, rr.TransformAxes3D(0.015), static=True)
-        self._log(
-            paths.FORCE,
-            rr.SeriesLines(
-                names=[*paths.FORCE_SERIES, f"|Fz| limit ({scene.force_limit_n:.0f} N)"],
-                colors=[(230, 80, 80), (80, 180, 80), (70, 120, 230), (40, 40, 40), (200, 0, 0)],
-                widths=[1.0, 1.0, 1.0, 1.5, 2.0],
-            ),
-            static=True,
-        )
+        names, colors, widths = list(paths.FORCE_SERIES), _FORCE_COLOURS[:4], [1.0, 1.0, 1.0, 1.5]
+        if scene.force_limit_n is not None:
+            names.append(f"|Fz| limit ({scene.force_limit_n:.0f} N)")
+            colors, widths = _FORCE_COLOURS, [*widths, 2.0]
+        self._log(paths.FORCE, rr.SeriesLines(names=names, colors=colors, widths=widths), static=True)
         self._log(paths.CONTACT, rr.SeriesLines(names="contact", colors=(150, 90, 200)), static=True)
         self._log(paths.REWARD, rr.SeriesLines(names="reward", colors=(20, 140, 140)), static=True)
         self._log(paths.PROGRESS, rr.SeriesLines(names="progress", colors=(90, 90, 90)), static=True)
@@ -208,13 +220,13 @@ class RerunRecorder(BackgroundConsumer):
     def handle(self, batch: list[Message]) -> None:
         # All frames of the batch in one set of columns; the other messages after them, each at the
         # step it came at (the last frame before it): the timelines order them, not the calls.
-        frames: list[Message] = []
+        frames: list[TelemetryMessage] = []
         others: list[tuple[int, Message]] = []
         step = self._step
         for msg in batch:
-            if msg.get("type") == "telemetry":
+            if isinstance(msg, TelemetryMessage):
                 frames.append(msg)
-                step = int(msg["step"])
+                step = msg.step
             else:
                 others.append((step, msg))
         if frames:
@@ -222,14 +234,14 @@ class RerunRecorder(BackgroundConsumer):
         for at, msg in others:
             self._write_message(msg, at)
 
-    def _write_frames(self, frames: list[Message]) -> None:
-        steps = np.array([int(f["step"]) for f in frames], dtype=np.int64)
-        sim_time = np.array([float(f["sim_time"]) for f in frames])
+    def _write_frames(self, frames: list[TelemetryMessage]) -> None:
+        steps = np.array([f.step for f in frames], dtype=np.int64)
+        sim_time = np.array([f.sim_time for f in frames])
         indexes = [rr.TimeColumn(paths.STEP, sequence=steps), rr.TimeColumn(paths.SIM_TIME, duration=sim_time)]
-        joints = np.array([f["joints"] for f in frames], dtype=np.float64)
-        tcp = np.array([f["tcp"] for f in frames], dtype=np.float64)
-        quaternion = np.array([f["tcp_orientation"] for f in frames], dtype=np.float64)
-        force = np.array([f["force"] for f in frames], dtype=np.float64)
+        joints = np.array([f.joints for f in frames], dtype=np.float64)
+        tcp = np.array([f.tcp for f in frames], dtype=np.float64)
+        quaternion = np.array([f.tcp_orientation for f in frames], dtype=np.float64)
+        force = np.array([f.force for f in frames], dtype=np.float64)
         if not self._fingers_logged:
             # The fingers stay closed on the handle: set once, at the first frame.
             self._set_time(int(steps[0]), float(sim_time[0]))
@@ -246,38 +258,34 @@ class RerunRecorder(BackgroundConsumer):
             indexes,
             rr.Arrows3D.columns(origins=tcp, vectors=force * FORCE_ARROW_M_PER_N),
         )
-        limit = np.full((len(frames), 1), self.scene.force_limit_n)
-        series = np.hstack([force, np.linalg.norm(force, axis=1, keepdims=True), limit])
+        series = np.hstack([force, np.linalg.norm(force, axis=1, keepdims=True)])
+        if self.scene.force_limit_n is not None:
+            series = np.hstack([series, np.full((len(frames), 1), self.scene.force_limit_n)])
         self._send(paths.FORCE, indexes, rr.Scalars.columns(scalars=series))
-        contact = np.array([float(bool(f.get("contact"))) for f in frames])
+        contact = np.array([float(f.contact) for f in frames])
         self._send(paths.CONTACT, indexes, rr.Scalars.columns(scalars=contact))
-        position = np.array([(f.get("region", 0), f.get("pass", 0)) for f in frames], dtype=np.float64)
+        position = np.array([(f.region or 0, f.pass_index or 0) for f in frames], dtype=np.float64)
         self._send(paths.REGION_PASS, indexes, rr.Scalars.columns(scalars=position))
         self._write_optional(frames, steps, sim_time)
         rotated = [f for f in frames if self._vial.update(f)]
         if rotated:
-            self._set_time(int(rotated[-1]["step"]), float(rotated[-1]["sim_time"]))
+            self._set_time(rotated[-1].step, rotated[-1].sim_time)
             self._log_vial()
         self._step = int(steps[-1])
         if steps[-1] > 0:
             self._control_period = float(sim_time[-1]) / int(steps[-1])
         self.frames_written += len(frames)
 
-    def _write_optional(self, frames: list[Message], steps: np.ndarray, sim_time: np.ndarray) -> None:
-        """Fields only some frames carry: the reward and goal of evaluation episodes."""
-        for key in ("reward", "goal"):
-            rows = np.array([key in f for f in frames])
-            if not rows.any():
-                continue
-            indexes = [
-                rr.TimeColumn(paths.STEP, sequence=steps[rows]),
-                rr.TimeColumn(paths.SIM_TIME, duration=sim_time[rows]),
-            ]
-            values = [f[key] for f in frames if key in f]
-            if key == "reward":
-                self._send(paths.REWARD, indexes, rr.Scalars.columns(scalars=np.asarray(values, dtype=np.float64)))
-            else:
-                self._send(paths.GOAL, indexes, rr.Points3D.columns(positions=np.asarray(values, dtype=np.float64)))
+    def _write_optional(self, frames: list[TelemetryMessage], steps: np.ndarray, sim_time: np.ndarray) -> None:
+        """The reward (evaluation episodes' frames carry it) and the goal (where a frame has one)."""
+        rewards = np.array([f.reward is not None for f in frames])
+        if rewards.any():
+            values = np.array([f.reward for f in frames if f.reward is not None], dtype=np.float64)
+            self._send(paths.REWARD, _indexes(steps[rewards], sim_time[rewards]), rr.Scalars.columns(scalars=values))
+        goals = np.array([len(f.goal) == 3 for f in frames])
+        if goals.any():
+            points = np.array([f.goal for f in frames if len(f.goal) == 3], dtype=np.float64)
+            self._send(paths.GOAL, _indexes(steps[goals], sim_time[goals]), rr.Points3D.columns(positions=points))
 
     def _write_trail(self, steps: np.ndarray, sim_time: np.ndarray, tcp: np.ndarray) -> None:
         """Every ``TRAIL_EVERY`` steps, the TCP's last ``trail_length`` positions up to that step (a
@@ -290,48 +298,28 @@ class RerunRecorder(BackgroundConsumer):
         if rows.size == 0:
             return
         strips = [points[max(0, offset + i + 1 - self._trail_length) : offset + i + 1] for i in rows]
-        indexes = [
-            rr.TimeColumn(paths.STEP, sequence=steps[rows]),
-            rr.TimeColumn(paths.SIM_TIME, duration=sim_time[rows]),
-        ]
-        self._send(paths.TCP_TRAIL, indexes, rr.LineStrips3D.columns(strips=strips))
+        self._send(paths.TCP_TRAIL, _indexes(steps[rows], sim_time[rows]), rr.LineStrips3D.columns(strips=strips))
 
     def _write_message(self, msg: Message, step: int) -> None:
-        kind = msg.get("type")
-        sim_time = float(msg.get("sim_time", step * self._control_period))
-        self._set_time(step, sim_time)
-        if kind == "state":
-            state = str(msg.get("state"))
-            reason = msg.get("reason") or ""
-            level = rr.TextLogLevel.WARN if state in _WARN_STATES else rr.TextLogLevel.INFO
-            if state == "failed":
-                level = rr.TextLogLevel.ERROR
-            self._log(paths.STATE_LOG, rr.TextLog(f"{state}: {reason}" if reason else state, level=level))
-        elif kind == "event":
-            event = str(msg.get("kind"))
-            level = rr.TextLogLevel.INFO
-            if event in _WARN_EVENTS:
-                level = rr.TextLogLevel.WARN
-            elif event in _ERROR_EVENTS:
-                level = rr.TextLogLevel.ERROR
-            self._log(paths.EVENT_LOG, rr.TextLog(f"{event}: {msg.get('message', '')}", level=level))
+        sim_time = msg.sim_time if isinstance(msg, EventMessage) and msg.sim_time is not None else None
+        self._set_time(step, step * self._control_period if sim_time is None else sim_time)
+        if isinstance(msg, StateMessage):
+            text = f"{msg.state}: {msg.reason}" if msg.reason else msg.state
+            self._log(paths.STATE_LOG, rr.TextLog(text, level=_state_level(msg.state)))
+        elif isinstance(msg, EventMessage):
+            self._log(paths.EVENT_LOG, rr.TextLog(f"{msg.kind.value}: {msg.message}", level=_LEVEL[msg.severity]))
             if self._vial.update(msg):
                 self._log_vial()
-        elif kind == "progress":
-            regions, passes = int(msg.get("regions") or 1), int(msg.get("passes") or 1)
-            done = (int(msg.get("region", 0)) * passes + int(msg.get("pass", 0))) / max(regions * passes, 1)
+        elif isinstance(msg, ProgressMessage) and msg.regions is not None:  # a scraping run's (or episodes')
+            passes = msg.passes or 1
+            done = ((msg.region or 0) * passes + (msg.pass_index or 0)) / max(msg.regions * passes, 1)
             self._log(paths.PROGRESS, rr.Scalars(done))
-            if "powder_recovered" in msg:
-                self._log(paths.POWDER_RECOVERED, rr.Scalars(float(msg["powder_recovered"])))
-        elif kind == "powder":
-            self._log(paths.POWDER, rr.Mesh3D.from_fields(vertex_colors=_vertex_colours(msg["cells"])))
-        elif kind == "result":
-            summary = msg.get("summary") or {}
-            text = (
-                f"result: {summary.get('state')}, powder recovered {summary.get('powder_recovered')}, "
-                f"passes {summary.get('passes_reached_goal')}/{summary.get('passes_done')} reached the goal"
-            )
-            self._log(paths.STATE_LOG, rr.TextLog(text, level=rr.TextLogLevel.INFO))
+            if msg.powder_recovered is not None:
+                self._log(paths.POWDER_RECOVERED, rr.Scalars(msg.powder_recovered))
+        elif isinstance(msg, PowderMessage):
+            self._log(paths.POWDER, rr.Mesh3D.from_fields(vertex_colors=_vertex_colours(msg.cells)))
+        elif isinstance(msg, ResultMessage):
+            self._log(paths.STATE_LOG, rr.TextLog(_result_text(msg), level=_state_level(msg.state)))
 
     # -- flushing ---------------------------------------------------------------------------------
     def tick(self) -> None:
@@ -352,13 +340,33 @@ class RerunRecorder(BackgroundConsumer):
         logger.info("rerun recording %s: %d frames, %d dropped", self.path, self.frames_written, self.dropped_total)
 
 
+def _indexes(steps: np.ndarray, sim_time: np.ndarray) -> list[rr.TimeColumn]:
+    return [rr.TimeColumn(paths.STEP, sequence=steps), rr.TimeColumn(paths.SIM_TIME, duration=sim_time)]
+
+
+def _state_level(state: str) -> rr.TextLogLevel:
+    if state in _ERROR_STATES:
+        return rr.TextLogLevel.ERROR
+    return rr.TextLogLevel.WARN if state in _WARN_STATES else rr.TextLogLevel.INFO
+
+
+def _result_text(msg: ResultMessage) -> str:
+    text = f"result: {msg.state}" + (f" ({msg.reason})" if msg.reason else "")
+    summary = msg.summary or {}
+    if "powder_recovered" in summary:
+        text += f", powder recovered {summary['powder_recovered']}"
+    if "passes_done" in summary:
+        text += f", passes {summary.get('passes_reached_goal')}/{summary['passes_done']} reached the goal"
+    return text
+
+
 def _vertex_colours(cells: Any) -> np.ndarray:
     """Each cell's colour on its quad's four vertices."""
     return np.repeat(powder_colours(cells), 4, axis=0)
 
 
 def recorder_for_scrape(
-    params: ScrapeParams,
+    run: ScrapeSetup,
     path: str | Path | None,
     *,
     grpc_url: str | None = None,
@@ -366,4 +374,4 @@ def recorder_for_scrape(
     **options: Any,
 ) -> RerunRecorder:
     """A recorder for a scraping run with these parameters (its scraper's URDF, vial, powder, force limit)."""
-    return RerunRecorder(path, scene=ScrapeScene.from_params(params), grpc_url=grpc_url, name=name, **options)
+    return RerunRecorder(path, scene=ScrapeScene.for_run(run), grpc_url=grpc_url, name=name, **options)

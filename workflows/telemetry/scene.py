@@ -1,5 +1,10 @@
-"""What a viewer draws of a scraping scene, from the run's parameters alone: robot model, vial, powder
+"""What a viewer draws of a scraping scene, from its description alone: robot model, vial, powder
 cells, goal zone. Shared by the Rerun recording and the viser view, so both show the same thing.
+
+:class:`ScrapeScene` is that description (the task's geometry, the force limit, the regions): small
+and picklable, so a telemetry process gets it as it is; the caller builds it, from a scraping run's
+parameters (:meth:`ScrapeScene.for_run`) or an environment's keyword arguments
+(:meth:`ScrapeScene.for_env`). Telemetry knows nothing of the packages those come from.
 
 Frames: the world frame of the simulation (metres, z up). The vial's frame has its origin at the
 centre of the inner floor and turns with the vial: yaw ``VIAL_BASE_YAW + rotation`` about world z.
@@ -8,20 +13,22 @@ The powder map lives in the vial's frame (sector ``k`` at angle ``k * 2*pi / sec
 
 from __future__ import annotations
 
+import functools
 import math
-from dataclasses import dataclass
+from collections.abc import Mapping
+from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol
 
 import numpy as np
 
-from workflows.envs.config import TaskSpec
+from workflows.envs.config import PowderSpec, ScraperSpec, TaskSpec, VialSpec, task_spec
 from workflows.envs.powder import PowderMap
 from workflows.envs.scraper_urdf import panda_with_scraper_urdf
 from workflows.envs.task import VIAL_BASE_YAW, floor_centre, wall_reach_y
-from workflows.scraping.params import ScrapeParams
+from workflows.messages import EventKind, EventMessage, Message, TelemetryMessage
 
-# Where PandaScraper puts the arm's base (its default ``base_position``, workflows/envs/robot.py).
+# Where PandaScraper puts the arm's base (its default ``base_position``, workflows/envs/panda.py).
 ROBOT_BASE = np.array([-0.6, 0.0, 0.0])
 ARM_JOINT_NAMES = tuple(f"panda_joint{i}" for i in range(1, 8))
 FINGER_JOINT_NAMES = ("panda_finger_joint1", "panda_finger_joint2")
@@ -33,23 +40,47 @@ _POWDER_INSET = 0.0003  # m inside the wall, so the cells show in front of the g
 _GOAL_OFF_WALL = 0.0003  # m: goals sit this far off the wall (workflows/envs/task.py)
 
 
+class ScrapeSetup(Protocol):
+    """What a scene is built from for a scraping run (a ``ScrapeParams`` is one)."""
+
+    @property
+    def vial(self) -> VialSpec: ...
+    @property
+    def scraper(self) -> ScraperSpec: ...
+    @property
+    def powder(self) -> PowderSpec: ...
+    @property
+    def force_limit_n(self) -> float: ...
+    @property
+    def regions(self) -> int: ...
+
+
 @dataclass(frozen=True)
 class ScrapeScene:
-    spec: TaskSpec
-    urdf: Path
-    force_limit_n: float
+    """The scene a recording or a view draws. ``force_limit_n`` is drawn as a line beside the force
+    (None: the run has none, as an evaluation's environment); ``regions`` is how many regions the
+    run's wall is divided into."""
+
+    spec: TaskSpec = field(default_factory=TaskSpec)
+    force_limit_n: float | None = None
     regions: int = 1
 
     @classmethod
-    def from_params(cls, params: ScrapeParams) -> ScrapeScene:
-        spec = TaskSpec(vial=params.vial, scraper=params.scraper, powder=params.powder)
-        return cls(spec, panda_with_scraper_urdf(params.scraper), params.force_limit_n, params.regions)
+    def for_run(cls, run: ScrapeSetup) -> ScrapeScene:
+        """The scene of a scraping run: its vial, scraper and powder, its force limit and regions."""
+        spec = TaskSpec(vial=run.vial, scraper=run.scraper, powder=run.powder)
+        return cls(spec, run.force_limit_n, run.regions)
 
     @classmethod
-    def from_spec(
-        cls, spec: TaskSpec, force_limit_n: float = ScrapeParams.model_fields["force_limit_n"].default
-    ) -> ScrapeScene:
-        return cls(spec, panda_with_scraper_urdf(spec.scraper), force_limit_n)
+    def for_env(cls, env_kwargs: Mapping[str, Any], force_limit_n: float | None = None) -> ScrapeScene:
+        """The scene of an environment made with these keyword arguments (an evaluation's, a
+        training run's): those of a :class:`TaskSpec` count, the others are not the scene's."""
+        return cls(task_spec(**{k: v for k, v in env_kwargs.items() if k in TaskSpec.model_fields}), force_limit_n)
+
+    @functools.cached_property
+    def urdf(self) -> Path:
+        """The arm with this scene's scraper (written once per scraper geometry, where it is drawn)."""
+        return panda_with_scraper_urdf(self.spec.scraper)
 
     # -- the vial ---------------------------------------------------------------------------------
     @property
@@ -149,18 +180,19 @@ def powder_colours(cells: Any) -> np.ndarray:
 
 
 class VialTracker:
-    """The vial's rotation as a run's messages tell it (``vial_rotated`` events carry the turn)."""
+    """The vial's rotation as a run's messages tell it (``vial_rotated`` events carry the turn,
+    evaluation frames the rotation itself)."""
 
     def __init__(self) -> None:
         self.rotation = 0.0
 
-    def update(self, msg: dict[str, Any]) -> bool:
+    def update(self, msg: Message) -> bool:
         """True when this message turned the vial."""
-        if msg.get("type") == "event" and msg.get("kind") == "vial_rotated" and "angle_rad" in msg:
-            self.rotation = (self.rotation + float(msg["angle_rad"])) % (2 * math.pi)
+        if isinstance(msg, EventMessage) and msg.kind is EventKind.vial_rotated and "angle_rad" in msg.data:
+            self.rotation = (self.rotation + float(msg.data["angle_rad"])) % (2 * math.pi)
             return True
-        if msg.get("type") == "telemetry" and "vial_rotation" in msg:
-            changed = abs(float(msg["vial_rotation"]) - self.rotation) > 1e-9
-            self.rotation = float(msg["vial_rotation"])
+        if isinstance(msg, TelemetryMessage) and msg.vial_rotation is not None:
+            changed = abs(msg.vial_rotation - self.rotation) > 1e-9
+            self.rotation = msg.vial_rotation
             return changed
         return False

@@ -1,4 +1,4 @@
-"""Any consumer of protocol messages, hosted in a child process.
+"""Any consumer of a run's messages, hosted in a child process.
 
 The run's interpreter then only appends messages to a list and, every ``batch_interval_s`` (and at
 once for any message that is not a telemetry frame: a state change, an event), pickles the batch
@@ -7,13 +7,25 @@ take the interpreter lock from the control loop at every wake-up, which cost the
 control-step rate on this 2-core machine (benchmarks/telemetry_overhead.py). Encoding the
 recording or drawing the scene takes none of the run's time::
 
-    recorder = SubprocessConsumer(recorder_for_scrape, params, job_dir / "recording.rrd", grpc_url=url)
-    view = SubprocessConsumer(view_for_scrape, params, port=8081)
-    view.info["url"]  # where browsers connect
+    recorder = SubprocessConsumer(RECORDER, job_dir / "recording.rrd", scene=scene, grpc_url=url)
+    view = SubprocessConsumer(VIEW, scene, port=8081)
+    view.ready().info["url"]  # where browsers connect
 
 The child is a fresh interpreter (``python -c``, not ``multiprocessing``: its ``spawn`` re-imports
 the parent's main module, and a worker's imports torch) that builds the consumer itself from a
-picklable factory and its arguments, sent as the first message of the pipe.
+factory and its arguments, sent as the first message of the pipe. The factory may be named
+(``"package.module:name"``, as :data:`RECORDER` and :data:`VIEW`): the run's process then never
+imports rerun or viser at all.
+
+**Starting never holds up the run**: the constructor returns once the child is spawned (a few
+milliseconds); what the run sends while the child imports and sets up waits in the pipe and a
+bounded backlog, and the child reads it all, from the first message, once it is ready. Only
+:meth:`ready` waits for the child, and :meth:`finish` (the end of the run).
+
+Messages cross as pickled message models (the same classes on both sides: the child runs this
+tree). Measured against sending ``to_wire`` dicts and ``parse_message``-ing them in the child, per
+telemetry frame on a 2-core machine (batches of 1000): 2.2 us of the run's interpreter against 2.8,
+2.8 us of the child's against 5.0, for 313 bytes against 260.
 
 When the child falls behind (or stops: a hung viewer), the pipe fills, what does not fit waits in
 a bounded buffer, and beyond that telemetry frames are dropped and counted, never waited for;
@@ -25,6 +37,7 @@ from __future__ import annotations
 
 import contextlib
 import fcntl
+import importlib
 import io
 import logging
 import os
@@ -39,7 +52,8 @@ from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any, BinaryIO
 
-from workflows.telemetry.consumer import BackgroundConsumer, Message
+from workflows.messages import Message, TelemetryMessage
+from workflows.telemetry.consumer import BackgroundConsumer
 
 logger = logging.getLogger(__name__)
 
@@ -51,6 +65,20 @@ _F_SETPIPE_SZ = getattr(fcntl, "F_SETPIPE_SZ", 1031)
 PIPE_BYTES = 1 << 20  # Linux's default upper bound (/proc/sys/fs/pipe-max-size)
 _CHILD = "import sys; from workflows.telemetry.subprocess_host import host; host(int(sys.argv[1]), int(sys.argv[2]))"
 _PACKAGE_ROOT = str(Path(__file__).resolve().parents[2])  # where ``workflows`` can be imported from
+
+RECORDER = "workflows.telemetry.rerun_recording:RerunRecorder"
+VIEW = "workflows.telemetry.viser_view:ViserView"
+
+Factory = Callable[..., BackgroundConsumer] | str
+"""What builds the hosted consumer: a picklable callable, or its name, ``"package.module:name"``."""
+
+
+def _resolve(factory: Factory) -> Callable[..., BackgroundConsumer]:
+    if not isinstance(factory, str):
+        return factory
+    module, _, name = factory.partition(":")
+    built: Callable[..., BackgroundConsumer] = getattr(importlib.import_module(module), name)
+    return built
 
 
 def _frame(obj: Any) -> bytes:
@@ -109,7 +137,7 @@ def host(data_fd: int, reply_fd: int) -> None:
         frames = _frames(stream)
         try:
             factory, args, kwargs = next(frames)
-            consumer = factory(*args, **kwargs)
+            consumer = _resolve(factory)(*args, **kwargs)
         except Exception as err:
             reply.write(_frame({"error": f"{type(err).__name__}: {err}"}))
             raise
@@ -117,7 +145,7 @@ def host(data_fd: int, reply_fd: int) -> None:
         try:
             for batch in frames:
                 for msg in batch:
-                    consumer.sink(msg)
+                    consumer.put(msg)  # waits for room: the pipe and the run's backlog buffer meanwhile
         except EOFError:
             logger.warning("telemetry host: the run's process went away; closing %s", type(consumer).__name__)
         finally:
@@ -129,18 +157,21 @@ def host(data_fd: int, reply_fd: int) -> None:
 class SubprocessConsumer:
     """A consumer built by ``factory(*args, **kwargs)`` in a child process, fed through ``sink``.
 
-    ``info`` describes it (``url`` and ``port`` of a view, ``path`` and ``recording_id`` of a
-    recorder); after :meth:`finish` (or :meth:`close`) it also holds the child's final counts
-    (``frames_written``, ``frames_shown``, ``dropped``). ``dropped`` counts, by message type, what the run's side
+    ``factory`` is a picklable callable or its name (``"package.module:name"``). ``info`` describes
+    it (``url`` and ``port`` of a view, ``path`` and ``recording_id`` of a recorder); after
+    :meth:`finish` (or :meth:`close`) it also holds the child's final counts (``frames_written``,
+    ``frames_shown``, ``dropped``). ``dropped`` counts, by message type, what the run's side
     dropped because the child was behind by more than ``max_backlog_bytes`` besides the pipe's own
     buffer (``pipe_bytes``, at most /proc/sys/fs/pipe-max-size); ``busy_s`` is the CPU time
     :meth:`sink` spent in the run's thread. With ``wait=False`` the constructor returns while the
-    child sets up; :meth:`ready` then waits for it.
+    child sets up (what is sunk meanwhile is kept for it, see above); :meth:`ready` waits for it.
+    A child that cannot build its consumer is logged, its messages are dropped, and ``error`` says
+    why: the run goes on.
     """
 
     def __init__(
         self,
-        factory: Callable[..., BackgroundConsumer],
+        factory: Factory,
         /,
         *args: Any,
         batch_interval_s: float = 0.1,
@@ -150,10 +181,12 @@ class SubprocessConsumer:
         wait: bool = True,
         **kwargs: Any,
     ) -> None:
-        self.name = f"telemetry-{getattr(factory, '__name__', 'consumer')}"
+        named = factory.rpartition(":")[2] if isinstance(factory, str) else getattr(factory, "__name__", "consumer")
+        self.name = f"telemetry-{named}"
         self.dropped: Counter[str] = Counter()
         self.busy_s = 0.0
         self.info: dict[str, Any] = {}
+        self.error: str | None = None  # why the child could not build its consumer
         self._batch: list[Message] = []
         self._backlog = bytearray()  # frames the pipe has not taken yet
         self._batch_interval_s = batch_interval_s
@@ -161,6 +194,7 @@ class SubprocessConsumer:
         self._max_backlog = max_backlog_bytes
         self._next_send = 0.0
         self._lock = threading.Lock()  # a sink may be shared by threads (training's evaluation)
+        self._start_lock = threading.Lock()  # who reads the child's first reply
         self._closed = False  # no more messages taken (finish() has begun)
         self._reaped = False  # close() has waited for the child's exit
         self._ready = False
@@ -197,35 +231,44 @@ class SubprocessConsumer:
             self.process.wait(timeout=5)
             return {"error": f"it exited with code {self.process.returncode}"}
 
+    def _check_started(self, timeout: float) -> bool:
+        """Take the child's first reply if it comes within ``timeout``; True once it is known."""
+        if self._ready or self.error is not None:
+            return True
+        reply = self._reply_within(timeout)
+        if reply is None:
+            return False
+        if "error" in reply:
+            self.error = str(reply["error"])
+            self._child_gone = True
+            logger.warning("%s could not build its consumer (%s); the run goes on without it", self.name, self.error)
+        else:
+            self.info = reply["info"]
+            self._ready = True
+        return True
+
     def ready(self) -> SubprocessConsumer:
         """Wait until the child has built its consumer (``info`` is then filled in); raises
         RuntimeError if it could not. Several consumers start at once when made with ``wait=False``
-        and then waited for: their set-up (imports, meshes) overlaps."""
-        if self._ready:
-            return self
-        reply = self._reply_within(_START_TIMEOUT_S)
-        if reply is None:
-            reply = {"error": f"it did not start within {_START_TIMEOUT_S:.0f} s"}
-            self.process.kill()
-        if "error" in reply:
-            self._closed = True
-            os.close(self._fd)
-            self._reply.close()
-            self.process.wait(timeout=5)
-            raise RuntimeError(f"the telemetry process could not build its consumer: {reply['error']}")
-        self.info = reply["info"]
-        self._ready = True
+        and their set-up (imports, meshes) overlaps; the run need not wait for any of them."""
+        with self._start_lock:
+            if not self._check_started(_START_TIMEOUT_S):
+                self.error = f"it did not start within {_START_TIMEOUT_S:.0f} s"
+                self._child_gone = True
+                self.process.kill()
+        if self.error is not None:
+            raise RuntimeError(f"the telemetry process could not build its consumer: {self.error}")
         return self
 
     # -- the run's side ---------------------------------------------------------------------------
-    def sink(self, msg: Message) -> None:
+    def sink(self, msg: Message, /) -> None:
         """Take one message; returns at once (it is dropped rather than waited for, see above)."""
         with self._lock:
             if self._closed:
                 return
             self._batch.append(msg)
             if (
-                msg.get("type") != "telemetry"
+                not isinstance(msg, TelemetryMessage)
                 or len(self._batch) >= self._max_batch
                 or time.monotonic() >= self._next_send
             ):
@@ -241,13 +284,18 @@ class SubprocessConsumer:
         start = time.thread_time()
         batch, self._batch = self._batch, []
         self._next_send = time.monotonic() + self._batch_interval_s
+        if not self._ready and self._start_lock.acquire(blocking=False):  # has the child started? (no wait)
+            try:
+                self._check_started(0.0)
+            finally:
+                self._start_lock.release()
         self._drain()
         if self._child_gone:
             self._drop(batch)
         else:
             if len(self._backlog) > self._max_backlog:  # the child is behind: keep all but the frames
-                kept = [msg for msg in batch if msg.get("type") != "telemetry"]
-                self._drop([msg for msg in batch if msg.get("type") == "telemetry"])
+                kept: list[Message] = [msg for msg in batch if not isinstance(msg, TelemetryMessage)]
+                self._drop([msg for msg in batch if isinstance(msg, TelemetryMessage)])
                 batch = kept
             if batch:
                 self._backlog += _frame(batch)
@@ -270,16 +318,16 @@ class SubprocessConsumer:
 
     def _drop(self, batch: list[Message]) -> None:
         for msg in batch:
-            self.dropped[str(msg.get("type"))] += 1
+            self.dropped[msg.type] += 1
 
     # -- closing ----------------------------------------------------------------------------------
     def finish(self, timeout: float = 60.0) -> None:
         """Write what is left and tell the child the run is over; returns once its consumer has
         closed (a recorder's file is then complete, footer and all) and said so, while the child's
         interpreter still exits (half a second more): :meth:`close` waits for that too."""
-        if not self._ready and not self._closed:
-            with contextlib.suppress(RuntimeError):  # it never started: nothing to finish
-                self.ready()
+        if not self._closed:
+            with contextlib.suppress(RuntimeError):  # it never started (logged): nothing to finish
+                self.ready()  # a run shorter than the child's start waits for it here, at its end
         with self._lock:
             if self._closed:
                 return
@@ -314,7 +362,8 @@ class SubprocessConsumer:
             self.process.wait(timeout=5)
         self._reply.close()
         if self.dropped_total:
-            logger.info("%s dropped %d messages (child behind): %s", self.name, self.dropped_total, self.dropped)
+            why = "it never started" if self.error is not None else "child behind"
+            logger.info("%s dropped %d messages (%s): %s", self.name, self.dropped_total, why, self.dropped)
 
     def __enter__(self) -> SubprocessConsumer:
         return self

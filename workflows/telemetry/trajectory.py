@@ -4,14 +4,13 @@ from __future__ import annotations
 
 import bisect
 from collections import deque
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Any
 
 import numpy as np
 
+from workflows.messages import Message, PowderMessage, StateMessage, TelemetryMessage
 from workflows.telemetry.scene import ScrapeScene, VialTracker
-
-Message = dict[str, Any]
 
 
 @dataclass
@@ -40,28 +39,24 @@ class LiveState:
         self.state = "waiting"
         self.region = 0
         self.pass_index = 0
-        self.last_event = ""
-        self._last: Message | None = None
+        self._last: TelemetryMessage | None = None
         self._trail: deque[list[float]] = deque(maxlen=trail_length)
         self._vial = VialTracker()
         self._powder: np.ndarray | None = None
 
     def update(self, msg: Message) -> bool:
         """Fold one message in; True when the drawn scene changed."""
-        kind = msg.get("type")
-        self._vial.update(msg)
-        if kind == "telemetry":
+        turned = self._vial.update(msg)
+        if isinstance(msg, TelemetryMessage):
             self._last = msg
-            self.region, self.pass_index = int(msg.get("region", 0)), int(msg.get("pass", 0))
-            self._trail.append(msg["tcp"])
-        elif kind == "state":
-            self.state = str(msg.get("state"))
-        elif kind == "event":
-            self.last_event = str(msg.get("message", msg.get("kind", "")))
-        elif kind == "powder":
-            self._powder = np.asarray(msg["cells"], dtype=np.float64)
+            self.region, self.pass_index = msg.region or 0, msg.pass_index or 0
+            self._trail.append(msg.tcp)
+        elif isinstance(msg, StateMessage):
+            self.state = msg.state
+        elif isinstance(msg, PowderMessage):
+            self._powder = np.asarray(msg.cells, dtype=np.float64)
         else:
-            return False
+            return turned
         return True
 
     @property
@@ -70,13 +65,13 @@ class LiveState:
         if msg is None:
             return None
         return Frame(
-            step=int(msg["step"]),
-            sim_time=float(msg["sim_time"]),
-            joints=np.asarray(msg["joints"], dtype=np.float64),
-            tcp=np.asarray(msg["tcp"], dtype=np.float64),
-            force=np.asarray(msg["force"], dtype=np.float64),
-            contact=bool(msg.get("contact")),
-            goal=np.asarray(msg["goal"], dtype=np.float64) if "goal" in msg else None,
+            step=msg.step,
+            sim_time=msg.sim_time,
+            joints=np.asarray(msg.joints, dtype=np.float64),
+            tcp=np.asarray(msg.tcp, dtype=np.float64),
+            force=np.asarray(msg.force, dtype=np.float64),
+            contact=msg.contact,
+            goal=np.asarray(msg.goal, dtype=np.float64) if len(msg.goal) == 3 else None,
             trail=np.array(self._trail, dtype=np.float64),
             powder=self.powder,
             vial_rotation=self._vial.rotation,
@@ -100,19 +95,19 @@ class LiveState:
 class Trajectory:
     """Every telemetry frame of a recorded run, for a replay that can jump to any of them."""
 
-    def __init__(self, scene: ScrapeScene, messages: list[Message], trail_length: int = 120) -> None:
+    def __init__(self, scene: ScrapeScene, messages: Sequence[Message], trail_length: int = 120) -> None:
         self.scene = scene
         self.trail_length = trail_length
-        frames = [m for m in messages if m.get("type") == "telemetry"]
+        frames = [m for m in messages if isinstance(m, TelemetryMessage)]
         if not frames:
             raise ValueError("no telemetry frames among the messages: nothing to replay")
-        self.steps = np.array([int(f["step"]) for f in frames])
-        self.sim_time = np.array([float(f["sim_time"]) for f in frames])
-        self.joints = np.array([f["joints"] for f in frames], dtype=np.float64)
-        self.tcp = np.array([f["tcp"] for f in frames], dtype=np.float64)
-        self.force = np.array([f["force"] for f in frames], dtype=np.float64)
-        self.contact = np.array([bool(f.get("contact")) for f in frames])
-        self.goal = np.array([f.get("goal", [np.nan] * 3) for f in frames], dtype=np.float64)
+        self.steps = np.array([f.step for f in frames])
+        self.sim_time = np.array([f.sim_time for f in frames])
+        self.joints = np.array([f.joints for f in frames], dtype=np.float64)
+        self.tcp = np.array([f.tcp for f in frames], dtype=np.float64)
+        self.force = np.array([f.force for f in frames], dtype=np.float64)
+        self.contact = np.array([f.contact for f in frames])
+        self.goal = np.array([f.goal if len(f.goal) == 3 else [np.nan] * 3 for f in frames], dtype=np.float64)
         # Powder maps, vial rotation and status change between frames: record (frame index, value).
         self._powder_at: list[int] = [0]
         self._powder: list[np.ndarray] = [scene.initial_powder()]
@@ -122,10 +117,10 @@ class Trajectory:
         index = 0
         for msg in messages:
             live.update(msg)
-            if msg.get("type") == "powder":
+            if isinstance(msg, PowderMessage):
                 self._powder_at.append(index)
-                self._powder.append(np.asarray(msg["cells"], dtype=np.float64))
-            if msg.get("type") == "telemetry":
+                self._powder.append(np.asarray(msg.cells, dtype=np.float64))
+            elif isinstance(msg, TelemetryMessage):
                 self.vial_rotation[index] = live.vial_rotation
                 self.status.append(live.status())
                 index += 1

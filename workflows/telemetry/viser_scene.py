@@ -176,9 +176,10 @@ class ViserScene:
             self.goal.visible = frame.goal is not None
             if frame.goal is not None:
                 self.goal.position = tuple(frame.goal)
+            limit = self.scene.force_limit_n
             self.status.content = (
                 f"**{frame.status}**  \nstep {frame.step} · {frame.sim_time:.2f} s simulated  \n"
-                f"|F| {magnitude:.1f} N (limit {self.scene.force_limit_n:.0f} N)"
+                f"|F| {magnitude:.1f} N{f' (limit {limit:.0f} N)' if limit is not None else ''}"
                 f"{' · contact' if frame.contact else ''}"
             )
         self.shown = frame

@@ -1,6 +1,6 @@
 """A viser 3D view of a scraping run in the browser: live from its messages, or replayed with a slider.
 
-Live: :class:`ViserView` takes protocol messages through the non-blocking ``sink`` (the worker folds
+Live: :class:`ViserView` takes a run's messages through the non-blocking ``sink`` (the worker folds
 them into the latest frame and redraws at most ``max_fps`` times a second: a browser needs no
 more, and the run keeps its interpreter). Replay: :class:`ViserReplay` shows recorded messages (a
 job's ``messages.jsonl``, :func:`workflows.telemetry.load_messages`) with a time slider and a play
@@ -14,13 +14,14 @@ import logging
 import sys
 import threading
 import time
+from collections.abc import Sequence
 from typing import Any, TextIO
 
 import viser
 
-from workflows.scraping.params import ScrapeParams
-from workflows.telemetry.consumer import BackgroundConsumer, Message
-from workflows.telemetry.scene import ScrapeScene
+from workflows.messages import Message
+from workflows.telemetry.consumer import BackgroundConsumer
+from workflows.telemetry.scene import ScrapeScene, ScrapeSetup
 from workflows.telemetry.trajectory import LiveState, Trajectory
 from workflows.telemetry.viser_scene import ViserScene
 
@@ -60,7 +61,7 @@ class _Served:
 
 
 class ViserView(BackgroundConsumer, _Served):
-    """Live view: ``sink(msg)`` queues protocol messages; browsers at :attr:`url` follow the run."""
+    """Live view: ``sink(msg)`` queues a run's messages; browsers at :attr:`url` follow the run."""
 
     def __init__(
         self,
@@ -75,7 +76,7 @@ class ViserView(BackgroundConsumer, _Served):
         start: bool = True,
     ) -> None:
         super().__init__(name="viser-view", max_queue=max_queue, tick_s=1.0 / max_fps, batch_interval_s=1.0 / max_fps)
-        self.scene = scene or ScrapeScene.from_params(ScrapeParams())
+        self.scene = scene or ScrapeScene()
         self.server = _server(host, port)
         self.host = host
         self.drawing = ViserScene(self.server, self.scene)
@@ -116,7 +117,7 @@ class ViserReplay(_Served):
 
     def __init__(
         self,
-        messages: list[dict[str, Any]],
+        messages: Sequence[Message],
         scene: ScrapeScene | None = None,
         *,
         host: str = "127.0.0.1",
@@ -124,7 +125,7 @@ class ViserReplay(_Served):
         trail_length: int = 120,
         fps: float = 25.0,
     ) -> None:
-        self.scene = scene or ScrapeScene.from_params(ScrapeParams())
+        self.scene = scene or ScrapeScene()
         self.trajectory = Trajectory(self.scene, messages, trail_length=trail_length)
         self.server = _server(host, port)
         self.host = host
@@ -163,10 +164,11 @@ class ViserReplay(_Served):
         _stop(self.server)
 
 
-def view_for_scrape(params: ScrapeParams, **options: Any) -> ViserView:
+def view_for_scrape(run: ScrapeSetup, **options: Any) -> ViserView:
     """A live view of a scraping run with these parameters (its scraper, vial and powder)."""
-    return ViserView(ScrapeScene.from_params(params), **options)
+    return ViserView(ScrapeScene.for_run(run), **options)
 
 
-def replay_for_scrape(params: ScrapeParams, messages: list[dict[str, Any]], **options: Any) -> ViserReplay:
-    return ViserReplay(messages, ScrapeScene.from_params(params), **options)
+def replay_for_scrape(run: ScrapeSetup, messages: Sequence[Message], **options: Any) -> ViserReplay:
+    """A replay of a scraping run with these parameters from its recorded messages."""
+    return ViserReplay(messages, ScrapeScene.for_run(run), **options)

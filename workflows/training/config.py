@@ -4,7 +4,8 @@ Hyperparameter files follow rl-baselines3-zoo's layout: a YAML mapping from a na
 env id) to hyperparameters. ``workflows/training/hyperparams.yml`` holds the presets ``paper`` (the
 table in the paper) and ``cpu`` (tuned for a 2-core machine without GPU).
 
-Every number is finite and every list bounded: the service stores what a client sends.
+A training job's parameters (:class:`TrainParams`) are a TrainConfig with its seeds. Every number is
+finite and every list bounded: the service stores what a client sends.
 """
 
 from __future__ import annotations
@@ -212,3 +213,45 @@ def load_config_file(path: Path, preset: str | None = None) -> TrainConfig:
         raise ValueError(f"{path}: expected a mapping of config fields")
     file_preset = data.pop("preset", DEFAULT_PRESET)
     return build_config(file_preset if preset is None else preset, data)
+
+
+class TrainParams(TrainConfig):
+    """A training job: a TrainConfig (its ``preset`` fills in the hyperparameters not given), and
+    ``seeds`` for an experiment (one process per seed, aggregated curves)."""
+
+    preset: Annotated[
+        str,
+        Field(
+            max_length=64,
+            description="Hyperparameters (hyperparams.yml).",
+            json_schema_extra={"enum": sorted(load_presets())},
+        ),
+    ] = DEFAULT_PRESET
+    # Wider than TrainConfig's on input: "paper" becomes the paper's stages before validation.
+    curriculum: Annotated[
+        Annotated[list[CurriculumStage], Field(max_length=MAX_STAGES)] | Literal["paper"] | None,
+        Field(description="Stages, or 'paper': the paper's two (top of the vial to 90 %, then outside) over steps."),
+    ] = None  # type: ignore[assignment]
+    seeds: Annotated[list[Annotated[int, Field(ge=0, le=2**31 - 1)]] | None, Field(min_length=1, max_length=32)] = None
+    workers: Annotated[int | None, Field(ge=1, le=64, description="Seeds trained at once (default: cores).")] = None
+
+    @model_validator(mode="before")
+    @classmethod
+    def _apply_preset(cls, data: Any) -> Any:
+        if not isinstance(data, dict):
+            return data
+        merged = with_preset(data.get("preset", DEFAULT_PRESET), data)
+        if merged.get("curriculum") == "paper":
+            steps = merged.get("steps", TrainConfig.model_fields["steps"].default)
+            if isinstance(steps, int) and steps >= 1:
+                merged["curriculum"] = [stage.model_dump() for stage in paper_curriculum(steps)]
+        return merged
+
+    @model_validator(mode="after")
+    def _distinct_seeds(self) -> Self:
+        if self.seeds is not None and len(set(self.seeds)) != len(self.seeds):
+            raise ValueError(f"seeds must be distinct, got {self.seeds}")
+        return self
+
+    def train_config(self) -> TrainConfig:
+        return TrainConfig.model_validate(self.model_dump(exclude={"seeds", "workers"}))

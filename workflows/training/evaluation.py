@@ -1,28 +1,53 @@
-"""Evaluate a policy on K episodes with the deterministic policy: success rate and mean return."""
+"""The evaluation of a policy: K episodes with the deterministic policy, success rate and mean return.
+
+:func:`evaluate` is the episode loop (the trainer's periodic evaluations use it too);
+:func:`run_evaluation` is an evaluation run, a saved policy on its own geometry or another, as an
+evaluation job or ``scrapelab evaluate`` runs it.
+
+What watches the episodes (a recording, a live view) is given, never chosen here: an
+:class:`EpisodeObserver`, or an :data:`ObserveEvaluation` that opens one for the length of a run.
+The edges (``workflows/jobs.py``, the CLI) wire telemetry's in.
+
+Importing this module loads neither gymnasium nor torch: the web process validates
+:class:`EvaluateParams` with it.
+"""
 
 from __future__ import annotations
 
+import contextlib
+from collections.abc import Callable
+from contextlib import AbstractContextManager
 from dataclasses import asdict, dataclass, field
-from typing import Any, Protocol
+from pathlib import Path
+from typing import TYPE_CHECKING, Annotated, Any, Protocol
 
-import gymnasium as gym
 import numpy as np
+from pydantic import BaseModel, ConfigDict, Field, field_validator
 
+from workflows import ENV_IDS
+from workflows.envs.config import TaskSpec
+from workflows.files import atomic_write_json
+from workflows.protocols import Policy
+from workflows.training.config import checked_env_kwargs
 
-class Policy(Protocol):
-    def predict(
-        self, observation: Any, state: Any = None, episode_start: Any = None, deterministic: bool = False
-    ) -> tuple[np.ndarray, Any]: ...
+if TYPE_CHECKING:
+    import gymnasium as gym
 
 
 class EpisodeObserver(Protocol):
-    """Watches evaluation episodes as they run (telemetry: ``workflows.telemetry.EvaluationFeed``)."""
+    """Watches evaluation episodes as they run (telemetry's: ``workflows.telemetry.EvaluationFeed``)."""
 
     def on_reset(self, env: gym.Env, episode: int, seed: int) -> None: ...
 
     def on_step(self, env: gym.Env, reward: float, info: dict[str, Any]) -> None: ...
 
     def on_episode_end(self, env: gym.Env, result: dict[str, Any]) -> None: ...
+
+
+ObserveEvaluation = Callable[[dict[str, Any], int], AbstractContextManager[EpisodeObserver]]
+"""Opens what watches a run's evaluation episodes, given the environment's ``env_kwargs`` (its
+vial, scraper and powder: the scene to show) and the episodes per evaluation; closed (a recording
+finished) when the run ends."""
 
 
 @dataclass
@@ -77,3 +102,63 @@ def evaluate(
         episodes=episodes,
         per_episode=per_episode,
     )
+
+
+# -- an evaluation run --------------------------------------------------------------------------
+class EvaluateParams(BaseModel):
+    """Every number is finite and every field bounded: the service stores what a client sends."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
+
+    policy: Annotated[
+        str, Field(min_length=1, max_length=4096, description="'default' (shipped) or the path of a policy.zip.")
+    ] = "default"
+    episodes: Annotated[int, Field(ge=1, le=1_000)] = 20
+    seed: Annotated[int, Field(ge=0, le=2**31 - 1)] = 10_000
+    env_id: str | None = Field(default=None, max_length=128, description="Default: the env the policy was trained on.")
+    env_kwargs: dict[str, Any] = Field(
+        default_factory=dict,
+        max_length=len(TaskSpec.model_fields),
+        description="vial, scraper, powder, ... over the policy's own (merged).",
+    )
+
+    @field_validator("env_id")
+    @classmethod
+    def _known_env(cls, value: str | None) -> str | None:
+        if value is not None and value not in ENV_IDS:
+            raise ValueError(f"unknown env_id {value!r}: use one of {', '.join(ENV_IDS)}")
+        return value
+
+    @field_validator("env_kwargs")
+    @classmethod
+    def _valid_env_kwargs(cls, value: dict[str, Any]) -> dict[str, Any]:
+        return checked_env_kwargs(value)
+
+
+def policy_path(policy: str) -> Path:
+    from workflows.training.policy import DEFAULT_POLICY
+
+    return DEFAULT_POLICY if policy == "default" else Path(policy)
+
+
+def run_evaluation(
+    params: EvaluateParams, run_dir: Path | None = None, observe: ObserveEvaluation | None = None
+) -> dict[str, Any]:
+    """Evaluate; the result (with every episode) also goes to ``run_dir/result.json``. ``observe``
+    watches the episodes (the edge's: a job's ``recording.rrd`` and live views); the result is the
+    same without it."""
+    from workflows.training.envs import make_env
+    from workflows.training.policy import load_policy
+
+    policy = load_policy(policy_path(params.policy))
+    env_kwargs = {**(policy.manifest.get("env_kwargs") or {}), **params.env_kwargs}
+    env_id = params.env_id or policy.manifest["env_id"]
+    env = make_env(env_id, env_kwargs).env  # the policy scales observations itself
+    with contextlib.ExitStack() as stack:
+        stack.callback(env.close)
+        observer = stack.enter_context(observe(env_kwargs, params.episodes)) if observe is not None else None
+        result = evaluate(policy.for_env(env), env, params.episodes, seed=params.seed, observer=observer)
+    record = {"policy": params.policy, "env_id": env_id, "env_kwargs": env_kwargs, **result.as_dict(True)}
+    if run_dir is not None:
+        atomic_write_json(Path(run_dir) / "result.json", record)
+    return record

@@ -1,6 +1,6 @@
 """Several seeds of one config, as parallel processes bounded by the cores, and their aggregate.
 
-Each seed is a full training run in ``<out>/seed_<S>`` started as its own ``scrapelab train``
+Each seed is a full training run in ``<run_dir>/seed_<S>`` started as its own ``scrapelab train``
 process (one torch thread each), so a crash or a kill of one seed leaves the others running.
 The aggregate is the mean and standard error of evaluation success over steps (``curve.png``,
 ``aggregate.json``) and a summary table (``summary.md``): final success, and the steps and
@@ -22,23 +22,23 @@ from typing import Any
 import numpy as np
 import yaml
 
-from workflows.training.artifacts import atomic_write_text, read_jsonl, write_atomically
+from workflows.files import atomic_write_json, atomic_write_text, read_json, read_jsonl, write_atomically
 from workflows.training.config import TrainConfig
 
 TARGET_SUCCESS = 0.9
 
 
 def run_experiment(
-    config: TrainConfig, seeds: list[int], out_dir: Path, workers: int | None = None, quiet: bool = True
+    config: TrainConfig, seeds: list[int], run_dir: Path, workers: int | None = None, quiet: bool = True
 ) -> dict[str, Any]:
     """Train every seed (at most ``workers`` at once, default: the number of cores) and aggregate."""
-    out_dir = Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
+    run_dir = Path(run_dir)
+    run_dir.mkdir(parents=True, exist_ok=True)
     workers = max(1, min(workers or os.cpu_count() or 1, len(seeds)))
     pending = list(seeds)
     running: dict[int, subprocess.Popen[bytes]] = {}
     codes: dict[int, int] = {}
-    stop_file = out_dir / "STOP"
+    stop_file = run_dir / "STOP"
 
     def forward_stop(signum: int, _frame: Any) -> None:
         stop_file.touch()
@@ -48,11 +48,11 @@ def run_experiment(
         while pending or running:
             while pending and len(running) < workers and not stop_file.exists():
                 seed = pending.pop(0)
-                running[seed] = _start_seed(config, seed, out_dir / f"seed_{seed}", quiet)
+                running[seed] = _start_seed(config, seed, run_dir / f"seed_{seed}", quiet)
             if stop_file.exists():
                 pending.clear()
                 for seed in running:
-                    (out_dir / f"seed_{seed}" / "STOP").touch()
+                    (run_dir / f"seed_{seed}" / "STOP").touch()
             for seed, process in list(running.items()):
                 code = process.poll()
                 if code is not None:
@@ -61,9 +61,9 @@ def run_experiment(
             time.sleep(0.2)
     finally:
         signal.signal(signal.SIGTERM, previous)
-    summary = aggregate([out_dir / f"seed_{s}" for s in seeds], out_dir, title=_title(config))
+    summary = aggregate([run_dir / f"seed_{s}" for s in seeds], run_dir, title=_title(config))
     summary["exit_codes"] = {str(k): v for k, v in sorted(codes.items())}
-    atomic_write_text(out_dir / "aggregate.json", json.dumps(summary, indent=2))
+    atomic_write_json(run_dir / "aggregate.json", summary)
     return summary
 
 
@@ -93,17 +93,18 @@ def first_reaching(records: list[dict[str, Any]], target: float = TARGET_SUCCESS
     return None
 
 
-def aggregate(run_dirs: list[Path], out_dir: Path, title: str = "") -> dict[str, Any]:
-    """Mean and standard error of success over steps, the plot, and the summary table.
+def aggregate(seed_dirs: list[Path], run_dir: Path, title: str = "") -> dict[str, Any]:
+    """Mean and standard error of success over steps of the seeds' runs (``seed_dirs``), the plot
+    and the summary table (written into the experiment's ``run_dir``).
 
     The curve runs over all stages of a curriculum (as the paper plots it); "steps to 90 %" counts
     evaluations of the final stage only.
     """
     per_seed = {}
-    for run_dir in run_dirs:
-        evals = [r for r in read_jsonl(run_dir / "metrics.jsonl") if r.get("type") == "eval"]
+    for seed_dir in seed_dirs:
+        evals = [r for r in read_jsonl(seed_dir / "metrics.jsonl") if r.get("type") == "eval"]
         if evals:
-            per_seed[run_dir.name] = evals
+            per_seed[seed_dir.name] = evals
     if not per_seed:
         return {"title": title, "seeds": 0, "curve": [], "table": []}
     curve = mean_curve(per_seed)
@@ -124,8 +125,8 @@ def aggregate(run_dirs: list[Path], out_dir: Path, title: str = "") -> dict[str,
             }
         )
     summary = {"title": title, "seeds": len(per_seed), "curve": curve, "table": table}
-    _plot(per_seed, curve, out_dir / "curve.png", title)
-    atomic_write_text(out_dir / "summary.md", summary_markdown(summary))
+    _plot(per_seed, curve, run_dir / "curve.png", title)
+    atomic_write_text(run_dir / "summary.md", summary_markdown(summary))
     return summary
 
 
@@ -209,7 +210,11 @@ def compare(experiment_dirs: list[Path], out_png: Path, labels: list[str] | None
 
     fig, ax = plt.subplots(figsize=(6.4, 4.0), dpi=110)
     for index, directory in enumerate(experiment_dirs):
-        data = json.loads((Path(directory) / "aggregate.json").read_text())
+        data = read_json(Path(directory) / "aggregate.json")
+        if not isinstance(data, dict):
+            raise FileNotFoundError(
+                f"{directory} has no readable aggregate.json: give directories made by `scrapelab train --seeds`"
+            )
         curve = data["curve"]
         steps = np.array([c["steps"] for c in curve])
         mean = np.array([c["mean"] for c in curve])

@@ -23,7 +23,7 @@ from stable_baselines3.common.base_class import BaseAlgorithm
 
 from workflows.envs.config import VialSpec
 from workflows.envs.task import floor_centre
-from workflows.training.artifacts import write_atomically
+from workflows.files import write_atomically
 from workflows.training.config import Algo, TrainConfig
 from workflows.training.envs import POSITION_SCALE, agent_origin, make_env, to_agent_observation
 

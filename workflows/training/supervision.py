@@ -2,24 +2,28 @@
 
 Stop flag (SIGTERM, or a ``STOP`` file in the run directory), heartbeat and progress (an atomically
 rewritten ``progress.json``, and a reporter for the terminal), and periodic checkpoints.
+
+Progress is a :class:`~workflows.messages.ProgressMessage` (``progress.json``: see
+:mod:`workflows.training.progress`).
 """
 
 from __future__ import annotations
 
-import json
 import signal
 import threading
 import time
 from collections.abc import Callable
 from pathlib import Path
 from types import FrameType
-from typing import Any
 
 from stable_baselines3.common.callbacks import BaseCallback
 
-from workflows.training.artifacts import atomic_write_text, save_model_atomically
+from workflows.files import atomic_write_json
+from workflows.messages import ProgressMessage
+from workflows.training.artifacts import save_model_atomically
+from workflows.training.progress import PROGRESS_FILE, progress_record
 
-Reporter = Callable[[dict[str, Any]], None]
+Reporter = Callable[[ProgressMessage], None]
 
 
 class StopFlag:
@@ -85,24 +89,26 @@ class SupervisionCallback(BaseCallback):
         self._started = time.monotonic()
         self._start_steps = self.num_timesteps
 
-    def progress(self, state: str = "running") -> dict[str, Any]:
+    def progress(self, state: str = "running") -> ProgressMessage:
         elapsed = max(time.monotonic() - self._started, 1e-9)
         done = self.num_timesteps - self._start_steps
         rate = done / elapsed
         remaining = max(self.total_steps - self.num_timesteps, 0)
-        return {
-            "state": state,
-            "steps": self.num_timesteps,
-            "total_steps": self.total_steps,
-            "steps_per_s": round(rate, 2),
-            "eta_s": round(remaining / rate, 1) if rate > 0 else None,
-            "stage": self.stage(),
-            "heartbeat": time.time(),
-        }
+        now = time.time()
+        return ProgressMessage(
+            t=now,
+            state=state,
+            steps=self.num_timesteps,
+            total_steps=self.total_steps,
+            steps_per_s=round(rate, 2),
+            eta_s=round(remaining / rate, 1) if rate > 0 else None,
+            stage=self.stage(),
+            heartbeat=now,
+        )
 
     def beat(self, state: str = "running") -> None:
         report = self.progress(state)
-        atomic_write_text(self.run_dir / "progress.json", json.dumps(report))
+        atomic_write_json(self.run_dir / PROGRESS_FILE, progress_record(report))
         if self.reporter is not None:
             self.reporter(report)
 

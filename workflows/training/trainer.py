@@ -3,14 +3,18 @@
 A run directory holds ``config.yaml``, ``metrics.jsonl`` (evaluations and stage changes as they
 come), ``tb/`` (TensorBoard), ``progress.json`` (heartbeat), ``model_latest.zip``, ``model_best.zip``,
 ``policy.zip`` (the policy network alone, for deployment) and ``result.json`` at the end.
+
+What watches the periodic evaluations' episodes (the edge's: ``recording.rrd`` in the run
+directory, and the live viewer) is given as ``observe``; without it a run records none.
 """
 
 from __future__ import annotations
 
+import contextlib
 import json
 import logging
-import os
 import time
+from contextlib import AbstractContextManager
 from pathlib import Path
 from typing import Any
 
@@ -21,14 +25,11 @@ from stable_baselines3 import SAC, HerReplayBuffer
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.callbacks import BaseCallback
 
-from workflows.telemetry.evaluation_feed import EvaluationFeed
-from workflows.telemetry.job import scene_params
-from workflows.telemetry.rerun_recording import RerunRecorder
-from workflows.telemetry.scene import ScrapeScene
-from workflows.training.artifacts import append_jsonl, atomic_write_text, save_model_atomically
+from workflows.files import append_jsonl, atomic_write_json, atomic_write_text
+from workflows.training.artifacts import save_model_atomically
 from workflows.training.config import Algo, CurriculumStage, TrainConfig
 from workflows.training.envs import GoalScaling, make_env
-from workflows.training.evaluation import evaluate
+from workflows.training.evaluation import EpisodeObserver, ObserveEvaluation, evaluate
 from workflows.training.policy import export_policy
 from workflows.training.supervision import Reporter, StopFlag, SupervisionCallback
 
@@ -107,18 +108,24 @@ class TrainingRun:
     """Runs a TrainConfig into a run directory; ``run()`` returns the final result record."""
 
     def __init__(
-        self, config: TrainConfig, run_dir: Path, reporter: Reporter | None = None, stop: StopFlag | None = None
+        self,
+        config: TrainConfig,
+        run_dir: Path,
+        reporter: Reporter | None = None,
+        stop: StopFlag | None = None,
+        observe: ObserveEvaluation | None = None,
     ) -> None:
         self.config = config
         self.run_dir = Path(run_dir)
         self.run_dir.mkdir(parents=True, exist_ok=True)
         self.reporter = reporter
         self.stop = stop or StopFlag(self.run_dir / "STOP")
+        self.observe = observe
         self.stages = config.stages()
         self.stage_index = 0
         self.best_success = -1.0
         self.metrics_path = self.run_dir / "metrics.jsonl"
-        self.eval_feed: EvaluationFeed | None = None
+        self.eval_observer: EpisodeObserver | None = None
         self._started = time.monotonic()
 
     @property
@@ -126,7 +133,7 @@ class TrainingRun:
         return self.stages[self.stage_index]
 
     def evaluate_now(self, model: BaseAlgorithm) -> dict[str, Any]:
-        result = evaluate(model, self.eval_env, self.config.eval.episodes, observer=self.eval_feed)
+        result = evaluate(model, self.eval_env, self.config.eval.episodes, observer=self.eval_observer)
         record = {
             "type": "eval",
             "steps": int(model.num_timesteps),
@@ -148,18 +155,14 @@ class TrainingRun:
         env = make_env(config.env_id, config.env_kwargs, first, for_training=True)
         self.eval_env = make_env(config.env_id, config.env_kwargs, first)
         model = build_model(config, env, self.run_dir / "tb")
-        # The evaluation episodes, step by step, in a Rerun recording (and the live viewer, if any).
-        recorder = RerunRecorder(
-            self.run_dir / "recording.rrd",
-            scene=ScrapeScene.from_params(scene_params(config.env_kwargs)),
-            grpc_url=os.environ.get("SCRAPELAB_RERUN_GRPC") or None,
-            name=f"training {self.run_dir.name} evaluations",
-        )
-        self.eval_feed = EvaluationFeed(recorder.sink, config.eval.episodes)
-        try:
+        with self._observing() as observer:
+            self.eval_observer = observer
             return self._learn(model, env)
-        finally:
-            recorder.close()
+
+    def _observing(self) -> AbstractContextManager[EpisodeObserver | None]:
+        if self.observe is None:
+            return contextlib.nullcontext()
+        return self.observe(self.config.env_kwargs, self.config.eval.episodes)
 
     def _learn(self, model: BaseAlgorithm, env: GoalScaling) -> dict[str, Any]:
         config = self.config
@@ -215,7 +218,7 @@ class TrainingRun:
             "best_success": self.best_success,
             "final_stage": self.current_stage.name,
         }
-        atomic_write_text(self.run_dir / "result.json", json.dumps(result, indent=2))
+        atomic_write_json(self.run_dir / "result.json", result)
         supervision.beat(state=end_reason)
         env.close()
         self.eval_env.close()
@@ -223,6 +226,11 @@ class TrainingRun:
 
 
 def train(
-    config: TrainConfig, run_dir: Path, reporter: Reporter | None = None, stop: StopFlag | None = None
+    config: TrainConfig,
+    run_dir: Path,
+    reporter: Reporter | None = None,
+    stop: StopFlag | None = None,
+    observe: ObserveEvaluation | None = None,
 ) -> dict[str, Any]:
-    return TrainingRun(config, run_dir, reporter, stop).run()
+    """Train ``config`` into ``run_dir``; ``observe`` watches the periodic evaluations (see the module)."""
+    return TrainingRun(config, run_dir, reporter, stop, observe).run()

@@ -3,7 +3,8 @@
 import { get, TERMINAL } from "../api.js";
 import { fill, fmtNumber, fmtPercent, h } from "../dom.js";
 import { freezeLive, Stream, streamBadge } from "../live.js";
-import { eventLog, filesList, jobActions, jobHeader } from "../widgets.js";
+import { loadMessageSchema, onMessages } from "../messages.js";
+import { eventLog, filesList, jobActions, jobHeader, startingWatch } from "../widgets.js";
 
 export async function evaluatePage(root, job) {
   let stream = null; // opened once the page is drawn; any handler may end it
@@ -11,10 +12,19 @@ export async function evaluatePage(root, job) {
   const header = jobHeader(job, status.el);
   const errorBox = h("div", { class: "form-error", role: "alert" });
   const actions = jobActions(job, { onDone: (next) => update(next), onError: (msg) => fill(errorBox, msg) });
-  const resultCard = h("section", { class: "card wide", "aria-labelledby": "eval-result" }, h("h2", { id: "eval-result" }, "Result"), h("p", { class: "note" }, "Evaluating…"));
+  const resultNote = h("p", { class: "note", "data-testid": "evaluating" }, "Evaluating…");
+  const resultCard = h("section", { class: "card wide", "aria-labelledby": "eval-result" }, h("h2", { id: "eval-result" }, "Result"), resultNote);
   const events = eventLog(job.id);
   const files = filesList(job.id);
   fill(root, header.el, h("div", { class: "header-actions" }, actions.el), errorBox, h("div", { class: "cards" }, resultCard, events.el, files.el));
+
+  // Until the run's first message: the worker is starting (the policy, the environment), not evaluating yet.
+  const starting = startingWatch(job, (text) => {
+    resultNote.textContent = text || "Evaluating…";
+    resultNote.classList.toggle("starting", Boolean(text));
+    if (text) resultNote.dataset.testid = "starting";
+    else resultNote.dataset.testid = "evaluating";
+  });
 
   async function showResult(next) {
     const metrics = await get(`/api/jobs/${job.id}/metrics`).catch(() => null);
@@ -43,6 +53,7 @@ export async function evaluatePage(root, job) {
   }
 
   function update(next) {
+    starting.job(next);
     header.update(next);
     actions.update(next);
     if (TERMINAL.has(next.state)) {
@@ -56,7 +67,8 @@ export async function evaluatePage(root, job) {
     }
   }
   if (!TERMINAL.has(job.state)) {
-    stream = new Stream(job.links.stream, { job: (msg) => update(msg.job), event: () => events.refresh(), result: () => {}, progress: () => {} }, { onStatus: status.update, expectTraffic: () => false });
+    const handlers = onMessages({ job: (msg) => update(msg.job), event: () => events.refresh() }, { vocabulary: await loadMessageSchema(), onRunMessage: () => starting.heard() });
+    stream = new Stream(job.links.stream, handlers, { onStatus: status.update, expectTraffic: () => false });
   }
   update(job);
   return () => {

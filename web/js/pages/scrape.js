@@ -5,7 +5,8 @@ import { get, TERMINAL } from "../api.js";
 import { fill, fmtDuration, fmtNumber, fmtPercent, h, throttle } from "../dom.js";
 import { lineChart, powderMap } from "../chart.js";
 import { freezeLive, liveValue, Stream, streamBadge } from "../live.js";
-import { eventLog, filesList, jobActions, jobHeader } from "../widgets.js";
+import { loadMessageSchema, onMessages, replayMessages } from "../messages.js";
+import { eventLog, filesList, jobActions, jobHeader, startingNotice, startingWatch } from "../widgets.js";
 import { viewersCard } from "./viewers.js";
 
 const MAX_POINTS = 1500; // telemetry frames kept for the traces (a full 24 x 5 run has a few thousand)
@@ -44,10 +45,12 @@ export async function scrapePage(root, job) {
   const robotState = liveValue("–");
   const powder = liveValue("–", { "data-testid": "powder-recovered" });
   const contact = liveValue("–");
+  const progressStarting = startingNotice();
   const progressCard = h(
     "section",
     { class: "card", "aria-labelledby": "progress-title" },
     h("h2", { id: "progress-title" }, "Progress"),
+    progressStarting.el,
     h(
       "dl",
       { class: "stats" },
@@ -76,7 +79,9 @@ export async function scrapePage(root, job) {
   const heightNow = liveValue("–");
   const heightCard = h("section", { class: "card", "aria-labelledby": "height-title" }, h("h2", { id: "height-title" }, "Blade tip height"), h("p", { class: "readout" }, "TCP ", heightNow.el), heightChart.el);
 
-  const powderBox = h("div", { "data-testid": "powder-map" }, h("p", { class: "note" }, "No powder map yet (one comes after every pass)."));
+  const NO_POWDER_MAP = "No powder map yet (one comes after every pass).";
+  const powderNote = h("p", { class: "note" }, NO_POWDER_MAP);
+  const powderBox = h("div", { "data-testid": "powder-map" }, powderNote);
   const powderAge = liveValue("");
   const powderHint = h("p", { class: "hint", hidden: true }, "Around the vial (left to right, by region) and up its wall (bottom to top); darker is more powder. Updated ", powderAge.el);
   const powderCard = h(
@@ -101,8 +106,7 @@ export async function scrapePage(root, job) {
     h("div", { class: "cards" }, resultCard, progressCard, powderCard, forceCard, heightCard, events.el, viewers.el, files.el),
   );
 
-  // Telemetry history: the run's message file has every frame so far; the stream adds the rest.
-  const frames = [];
+  const frames = []; // telemetry: the run's message file's, then the stream's
   const drawNow = () => {
     const shown = frames.slice(-MAX_POINTS);
     forceChart.draw({
@@ -137,6 +141,14 @@ export async function scrapePage(root, job) {
     redraw();
   }
 
+  // Until the run's first message its panels say that the worker is starting, not that data is missing.
+  const starting = startingWatch(job, (text) => {
+    progressStarting.set(text);
+    for (const chart of [forceChart, heightChart]) chart.setEmpty(text || "No telemetry yet", { starting: Boolean(text) });
+    powderNote.textContent = text || NO_POWDER_MAP;
+    powderNote.classList.toggle("starting", Boolean(text));
+  });
+
   function onPowder(msg) {
     if (!Array.isArray(msg.cells)) return;
     fill(powderBox, powderMap(msg.cells, job.params.regions));
@@ -160,6 +172,7 @@ export async function scrapePage(root, job) {
   let current = job;
   function update(next) {
     current = next;
+    starting.job(next);
     header.update(next);
     actions.update(next);
     viewers.update(next);
@@ -186,57 +199,39 @@ export async function scrapePage(root, job) {
     files.refresh();
   }
 
-  await loadHistory(job.id, { onTelemetry, onPowder, onProgress: (msg) => onProgress(msg, msg.t), onState });
+  const vocabulary = await loadMessageSchema();
+  const onRunMessage = () => starting.heard();
+  // The run's message file has every frame so far; the stream adds the rest.
+  await replayMessages(job.id, onMessages({ telemetry: onTelemetry, powder: onPowder, progress: (msg) => onProgress(msg, msg.t), state: onState }, { vocabulary, onRunMessage }));
   drawNow();
   const refreshEvents = throttle(() => events.refresh(), 500);
   if (!TERMINAL.has(job.state)) {
-    stream = new Stream(job.links.stream, {
-      job: (msg) => {
-        update(msg.job);
-        refreshEvents();
+    const handlers = onMessages(
+      {
+        job: (msg) => {
+          update(msg.job);
+          refreshEvents();
+        },
+        telemetry: onTelemetry,
+        powder: onPowder,
+        progress: (msg) => onProgress(msg, msg.t),
+        state: (msg) => {
+          onState(msg);
+          refreshEvents();
+        },
+        event: refreshEvents,
       },
-      telemetry: onTelemetry,
-      powder: onPowder,
-      progress: (msg) => onProgress(msg, msg.t),
-      state: (msg) => {
-        onState(msg);
-        refreshEvents();
-      },
-      event: refreshEvents,
-      heartbeat: () => {},
-      result: () => {},
-    }, { onStatus: status.update, quietAfterS: 8, expectTraffic: () => current.state === "running" || current.state === "needs_attention" });
+      { vocabulary, onRunMessage },
+    );
+    // Quiet is for a run that should be talking: not one whose worker is still starting.
+    const expectTraffic = () => !starting.waiting && (current.state === "running" || current.state === "needs_attention");
+    stream = new Stream(job.links.stream, handlers, { onStatus: status.update, quietAfterS: 8, expectTraffic });
   }
   update(job);
   return () => {
     stream?.close();
     actions.dispose();
   };
-}
-
-/** Replay the run's message file (every frame so far); absent or unreadable: start from the stream. */
-async function loadHistory(jobId, handlers) {
-  let text;
-  try {
-    const response = await fetch(`/api/jobs/${jobId}/files/messages.jsonl`);
-    if (!response.ok) return;
-    text = await response.text();
-  } catch {
-    return;
-  }
-  for (const line of text.split("\n")) {
-    if (!line.trim()) continue;
-    let msg;
-    try {
-      msg = JSON.parse(line);
-    } catch {
-      continue; // a line still being written
-    }
-    if (msg.type === "telemetry") handlers.onTelemetry(msg);
-    else if (msg.type === "powder") handlers.onPowder(msg);
-    else if (msg.type === "progress") handlers.onProgress(msg);
-    else if (msg.type === "state") handlers.onState(msg);
-  }
 }
 
 function showResult(card, job) {

@@ -5,7 +5,8 @@ import { get, TERMINAL } from "../api.js";
 import { fill, fmtDuration, fmtNumber, fmtPercent, h, throttle } from "../dom.js";
 import { lineChart } from "../chart.js";
 import { freezeLive, liveValue, Stream, streamBadge } from "../live.js";
-import { eventLog, filesList, jobActions, jobHeader, progressBar } from "../widgets.js";
+import { loadMessageSchema, onMessages } from "../messages.js";
+import { eventLog, filesList, jobActions, jobHeader, progressBar, startingNotice, startingWatch } from "../widgets.js";
 
 const SEED_COLORS = ["#1f5fbf", "#b3261e", "#1b7a3a", "#8a4f00", "#6b1fa3", "#00707a", "#a3004f", "#4d5b00"];
 const MEAN_COLOR = "#111111";
@@ -23,10 +24,12 @@ export async function trainPage(root, job) {
   const stage = liveValue("–");
   const bar = h("div", {});
   const seedsTable = h("div", {});
+  const progressStarting = startingNotice();
   const progressCard = h(
     "section",
     { class: "card", "aria-labelledby": "train-progress" },
     h("h2", { id: "train-progress" }, "Progress"),
+    progressStarting.el,
     bar,
     h("dl", { class: "stats" }, h("dt", {}, "Steps"), h("dd", {}, steps.el), h("dt", {}, "Speed"), h("dd", {}, rate.el), h("dt", {}, "Time left"), h("dd", {}, eta.el), h("dt", {}, "Stage"), h("dd", {}, stage.el)),
     seedsTable,
@@ -51,6 +54,13 @@ export async function trainPage(root, job) {
   const events = eventLog(job.id);
 
   fill(root, header.el, h("div", { class: "header-actions" }, actions.el), errorBox, h("div", { class: "cards" }, progressCard, stagesCard, chartsCard, models.el, events.el, files.el));
+
+  // Until the run's first message its panels say that the worker is starting (torch, the
+  // environments: seconds), not that there is no evaluation.
+  const starting = startingWatch(job, (text) => {
+    progressStarting.set(text);
+    for (const chart of [successChart, returnChart]) chart.setEmpty(text || "No evaluation yet", { starting: Boolean(text) });
+  });
 
   let metrics = null;
   let current = job;
@@ -91,6 +101,7 @@ export async function trainPage(root, job) {
 
   function update(next) {
     current = next;
+    starting.job(next);
     header.update(next);
     actions.update(next);
     onProgress(next.progress || {}, next.progress?.t);
@@ -112,19 +123,23 @@ export async function trainPage(root, job) {
   renderStages(stagesCard, job, null);
   await loadMetrics();
   if (!TERMINAL.has(job.state)) {
-    stream = new Stream(job.links.stream, {
-      job: (msg) => {
-        update(msg.job);
-        events.refresh();
+    const handlers = onMessages(
+      {
+        job: (msg) => {
+          update(msg.job);
+          events.refresh();
+        },
+        progress: (msg) => onProgress(msg, msg.t),
+        metrics: () => {
+          refreshMetrics();
+          refreshFiles();
+        },
+        event: () => events.refresh(),
       },
-      progress: (msg) => onProgress(msg, msg.t),
-      metrics: () => {
-        refreshMetrics();
-        refreshFiles();
-      },
-      event: () => events.refresh(),
-      heartbeat: () => {},
-    }, { onStatus: status.update, quietAfterS: 10, expectTraffic: () => current.state === "running" });
+      { vocabulary: await loadMessageSchema(), onRunMessage: () => starting.heard() },
+    );
+    const expectTraffic = () => !starting.waiting && current.state === "running";
+    stream = new Stream(job.links.stream, handlers, { onStatus: status.update, quietAfterS: 10, expectTraffic });
   }
   update(job);
   return () => {

@@ -72,7 +72,6 @@ class PandaScraper(PyBulletRobot):
         info = [client.getJointInfo(self.body_id, j) for j in movable]
         self._lower = np.array([i[8] for i in info])
         self._upper = np.array([i[9] for i in info])
-        self._rest = np.concatenate([NEUTRAL_JOINTS, [scraper.handle_radius] * 2])
         self._fingers_closed = np.array([scraper.handle_radius] * 2)
         self.last_force = np.zeros(3)
         self.joint_targets = np.zeros(len(self.joint_indices))

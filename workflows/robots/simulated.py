@@ -1,80 +1,18 @@
-"""The robot a scraping run drives: the ``ScrapingRobot`` interface and its simulated implementation.
-
-A scraping run only talks to a :class:`ScrapingRobot`. A hardware driver for the real Panda (an F/T
-sensor on the flange, a tool holder, a vial turntable) implements the same methods; the simulation
-stays on the far side of this interface.
-
-All positions are metres in the robot's world frame, forces newtons on the tool, times seconds.
-"""
+"""The PandaScrape simulation behind the :class:`~workflows.robots.interface.ScrapingRobot` interface."""
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-from typing import Any, Protocol
+from typing import Any
 
 import numpy as np
 
 from workflows.envs.env import ScrapeEnv
-from workflows.envs.robot import NEWTONS_PER_ACTION
+from workflows.envs.panda import NEWTONS_PER_ACTION
 from workflows.envs.task import wall_reach_y
+from workflows.robots.interface import Feedback
 
 _PRESS_MEMORY_STEPS = 5
 _CLEARANCE_MARGIN = 0.001  # m: slow down this far before the modelled wall (polygon, rotation, tolerances)
-
-
-@dataclass
-class Feedback:
-    """What the robot reports after one control step."""
-
-    observation: dict[str, np.ndarray]  # the policy's observation (TCP position, force, goal)
-    tcp: np.ndarray
-    tcp_orientation: np.ndarray  # quaternion (x, y, z, w)
-    force: np.ndarray
-    wall_contact: bool
-    reached_goal: bool
-    powder_removed: float
-    joint_angles: np.ndarray
-    vial_tilt: float
-
-
-class ScrapingRobot(Protocol):
-    """What a scraping run needs from a robot (simulated or real)."""
-
-    control_period: float  # seconds per control step
-
-    def take_tool(self) -> None:
-        """Pick the scraper from its holder."""
-
-    def return_tool(self) -> None:
-        """Put the scraper back in its holder."""
-
-    def rotate_vial(self, angle: float) -> None:
-        """Turn the vial about its axis (radians, counter-clockwise seen from above)."""
-
-    def start_pass(self, seed: int) -> Feedback:
-        """Go to the scraping start pose and draw this pass's goal at the bottom of the vial."""
-
-    def step(self, action: np.ndarray) -> Feedback:
-        """Apply one policy action (the environment's action space) for one control step."""
-
-    def retreat_step(self) -> Feedback:
-        """One control step of the retreat towards the start pose (bounded speed)."""
-
-    def distance_to_start(self) -> float:
-        """How far the tool centre point is from the start pose, m."""
-
-    def hold(self) -> None:
-        """Hold the current joint angles; nothing moves until the next command."""
-
-    def rehome(self) -> None:
-        """Back to the home pose (after an operator freed the tool by hand)."""
-
-    def powder_map(self) -> np.ndarray:
-        """Powder left per cell (sectors x bands), as fractions of a full coat."""
-
-    def initial_powder(self) -> np.ndarray: ...
-
-    def vial_rotation(self) -> float: ...
 
 
 class SimulatedScrapingRobot:
@@ -82,8 +20,9 @@ class SimulatedScrapingRobot:
 
     Taking and returning the tool, and rotating the vial, are instantaneous in simulation (a real
     driver would move the arm and the turntable); going to the start pose places the arm there.
-    Faults: :meth:`jam_tool` fixes the blade to the vial with a constraint no retreat can overcome,
-    as when the scraper wedges in the vial; :meth:`free_tool` is the operator freeing it.
+    Its simulated fault (used by :class:`~workflows.robots.faults.StuckScraperFaults`, not by a run):
+    :meth:`jam_tool` fixes the blade to the vial with a constraint no retreat can overcome, as when
+    the scraper wedges in the vial; :meth:`free_tool` is the operator freeing it.
     """
 
     def __init__(self, env: ScrapeEnv, press_force_n: float | None = 10.0, inside_lateral_speed: float = 0.2) -> None:
@@ -111,7 +50,7 @@ class SimulatedScrapingRobot:
         return self.env.task.vial_rotation
 
     # -- motion ----------------------------------------------------------------------------------
-    def start_pass(self, seed: int) -> Feedback:
+    def start_pass(self, seed: int, region: int, pass_index: int) -> Feedback:
         if not self.tool_in_hand:
             raise RuntimeError("start_pass without the scraper in hand: call take_tool first")
         obs, info = self.env.reset(seed=seed, options={"keep_powder": True})

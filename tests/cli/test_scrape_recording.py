@@ -1,0 +1,33 @@
+"""``scrapelab scrape`` in a terminal is wired as a service job is: it leaves a Rerun recording."""
+
+import json
+import subprocess
+import sys
+
+from tests.telemetry.conftest import RERUN_BINARY, rerun_env, temporal_rows
+from workflows.telemetry import rerun_layout as paths
+
+
+def test_a_terminal_run_leaves_a_recording_that_rerun_reads(tmp_path):
+    out = tmp_path / "run"
+    flags = ["--policy", "scripted", "--regions", "2", "--passes", "1", "--force-limit", "25", "--out", str(out)]
+    done = subprocess.run(
+        [sys.executable, "-m", "scrapelab.cli", "scrape", *flags],
+        capture_output=True,
+        text=True,
+        timeout=180,
+        check=False,
+        stdin=subprocess.DEVNULL,
+    )
+    assert done.returncode == 0, done.stderr
+    recording = out / "recording.rrd"
+    assert str(recording) in done.stdout  # the person is told where it is
+    summary = json.loads((out / "summary.json").read_text())
+    # Every control step of the run is in the file, with the force the run measured, and its events.
+    rows = temporal_rows(recording)
+    assert rows[paths.FORCE] == summary["control_steps"] > 0
+    assert rows[paths.EVENT_LOG] == len(summary["events"])
+    verified = subprocess.run(
+        [RERUN_BINARY, "rrd", "verify", recording], env=rerun_env(tmp_path), capture_output=True, text=True, timeout=120
+    )
+    assert verified.returncode == 0, verified.stderr
