@@ -19,7 +19,7 @@ from types import FrameType
 from typing import TYPE_CHECKING, Any
 
 from workflows.files import JsonLinesTail
-from workflows.messages import CommandName, Message, MetricsMessage, ProgressMessage, to_wire
+from workflows.messages import CommandName, Message, MetricsMessage, ProgressMessage, ResultMessage, to_wire
 from workflows.protocols import CommandQueue, CommandSource, Sink
 
 if TYPE_CHECKING:
@@ -36,7 +36,6 @@ Report = Callable[[dict[str, Any]], None]
 def run_scrape_job(
     run_dir: Path, params: dict[str, Any], sink: Sink, commands: CommandQueue, report: Report
 ) -> dict[str, Any]:
-    from workflows.messages import CommandName
     from workflows.scraping.params import ScrapeParams
     from workflows.scraping.runner import run_scrape
     from workflows.telemetry.job import run_telemetry
@@ -61,6 +60,7 @@ def run_scrape_job(
             summary = run_scrape(scrape, run_dir=run_dir, sink=recording_sink, commands=commands, telemetry=telemetry)
             compact = {k: v for k, v in summary.items() if k not in ("per_pass", "events", "params")}
             outcome = {"state": summary["state"], "reason": summary["reason"], "result": compact}
+            telemetry(ResultMessage(state=summary["state"], reason=summary["reason"], summary=compact))
             telemetry.finish_recording()  # a job reported done has its recording.rrd complete
             report(outcome)  # the run's end is known now; closing its live views below takes seconds
     except Exception as err:

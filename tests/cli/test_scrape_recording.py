@@ -4,6 +4,8 @@ import json
 import subprocess
 import sys
 
+from rerun.chunk import RrdReader
+
 from tests.telemetry.conftest import RERUN_BINARY, rerun_env, temporal_rows
 from workflows.telemetry import rerun_layout as paths
 
@@ -27,7 +29,19 @@ def test_a_terminal_run_leaves_a_recording_that_rerun_reads(tmp_path):
     rows = temporal_rows(recording)
     assert rows[paths.FORCE] == summary["control_steps"] > 0
     assert rows[paths.EVENT_LOG] == len(summary["events"])
+    ended = f"result: succeeded (all selected regions scraped), powder recovered {summary['powder_recovered']}"
+    assert state_log(recording)[-1].startswith(ended)  # and how it ended
     verified = subprocess.run(
         [RERUN_BINARY, "rrd", "verify", recording], env=rerun_env(tmp_path), capture_output=True, text=True, timeout=120
     )
     assert verified.returncode == 0, verified.stderr
+
+
+def state_log(recording) -> list[str]:
+    texts = []
+    for chunk in RrdReader(recording).stream().to_chunks():
+        if chunk.entity_path == paths.STATE_LOG and not chunk.is_static:
+            batch = chunk.to_record_batch()
+            for row in batch.column(batch.schema.get_field_index("TextLog:text")).to_pylist():
+                texts += [str(text) for text in row or []]
+    return texts

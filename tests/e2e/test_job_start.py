@@ -9,23 +9,20 @@ from __future__ import annotations
 
 import re
 import sys
-import threading
-import time
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
 import httpx
 import pytest
-import uvicorn
 from playwright.sync_api import expect
 
-from server.app import create_app
 from server.jobs.executor import LocalProcessExecutor
 from server.settings import Settings
 from server.telemetry import free_port
 from tests.e2e.conftest import dashboard_tab, screenshot
 from tests.server.conftest import STUCK_SCRAPE, Api, kill_leftover_workers, make_settings
+from tests.server.test_openapi_fuzz import serving
 
 # sh -c GATE <python> <job directory>: wait for the test to open the gate, then be the worker.
 GATE = 'while [ ! -e "$1/go" ]; do sleep 0.05; done; exec "$0" -m server.worker "$1"'
@@ -45,24 +42,14 @@ class HeldService:
 @pytest.fixture(scope="module")
 def held(tmp_path_factory: pytest.TempPathFactory) -> Iterator[HeldService]:
     settings = make_settings(tmp_path_factory.mktemp("held") / "data", max_concurrent_jobs=4, port=free_port())
-    app = create_app(settings, executor=LocalProcessExecutor(command=("sh", "-c", GATE, sys.executable)))
-    server = uvicorn.Server(uvicorn.Config(app, host="127.0.0.1", port=settings.port, log_level="warning"))
-    thread = threading.Thread(target=server.run, daemon=True)
-    thread.start()
-    deadline = time.monotonic() + 30
-    while not server.started:
-        assert time.monotonic() < deadline, "the service did not start"
-        time.sleep(0.05)
-    url = f"http://127.0.0.1:{settings.port}"
+    executor = LocalProcessExecutor(command=("sh", "-c", GATE, sys.executable))
     try:
-        with httpx.Client(base_url=url, timeout=30) as client:
+        with serving(settings, executor) as url, httpx.Client(base_url=url, timeout=30) as client:
             # httpx.Client has the calls of the TestClient that Api expects
             yield HeldService(url, Api(client, settings), settings)  # type: ignore[arg-type]
+            for job_dir in settings.jobs_dir.glob("*"):  # a worker still at its gate ends at once
+                Path(job_dir / "go").touch()
     finally:
-        for job_dir in settings.jobs_dir.glob("*"):  # a worker still at its gate ends at once
-            Path(job_dir / "go").touch()
-        server.should_exit = True
-        thread.join(timeout=30)
         kill_leftover_workers(settings)
 
 

@@ -20,6 +20,7 @@ from hypothesis import HealthCheck, given, settings
 from schemathesis.checks import not_a_server_error, response_schema_conformance, status_code_conformance
 
 from server.app import create_app
+from server.jobs.executor import Executor
 from server.settings import Settings
 from server.telemetry import free_port
 from tests.server.conftest import auth, kill_leftover_workers, make_settings
@@ -48,11 +49,11 @@ def test_no_request_makes_the_service_fail(tmp_path: Path) -> None:
 
 
 @contextmanager
-def serving(service_settings: Settings) -> Iterator[str]:
+def serving(service_settings: Settings, executor: Executor | None = None) -> Iterator[str]:
     """The service on a real uvicorn server on loopback, in a thread of this process."""
     # On the settings' port: the links the service gives (viewers, recordings) name it.
     config = uvicorn.Config(
-        create_app(service_settings), host="127.0.0.1", port=service_settings.port, log_level="warning"
+        create_app(service_settings, executor), host="127.0.0.1", port=service_settings.port, log_level="warning"
     )
     server = uvicorn.Server(config)
     thread = threading.Thread(target=server.run, daemon=True)
