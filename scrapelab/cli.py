@@ -109,13 +109,17 @@ def _train(args: argparse.Namespace) -> int:
 
 def _evaluate(args: argparse.Namespace) -> int:
     """Evaluate a saved policy (policy.zip) on K episodes, on its training geometry or another."""
+    from workflows.jobs import record_evaluation
     from workflows.training.evaluation import run_evaluation
 
     raw = {"policy": args.model, **_given(episodes=args.episodes, seed=args.seed, env_id=args.env)}
     if args.env_kwargs:
         raw["env_kwargs"] = json.loads(args.env_kwargs)
     params = EvaluateParams.model_validate(raw)
-    record = run_evaluation(params)
+    run_dir = Path(args.out) if args.out else None
+    if run_dir is not None:  # wired as an evaluation job is: result.json and recording.rrd
+        run_dir.mkdir(parents=True, exist_ok=True)
+    record = run_evaluation(params, run_dir=run_dir, observe=record_evaluation(run_dir) if run_dir else None)
     record.pop("per_episode")
     print(json.dumps({"model": args.model, **record}), flush=True)
     return 0
@@ -377,6 +381,7 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--episodes", type=int, help=f"default {_default(EvaluateParams, 'episodes')}")
     ev.add_argument("--seed", type=int, help=f"seed of the first episode (default {_default(EvaluateParams, 'seed')})")
     ev.add_argument("--env", choices=ENV_IDS, help="default: the env the policy was trained on")
+    ev.add_argument("--out", help="a directory for result.json and the episodes' recording.rrd (default: none)")
     ev.add_argument(
         "--env-kwargs", help='JSON, e.g. \'{"vial": {"inner_radius": 0.009}, "scraper": {"length": 0.14}}\''
     )

@@ -15,7 +15,7 @@ import os
 import sys
 from pathlib import Path
 
-from workflows.files import read_json
+from server.jobs import channel
 from workflows.messages import NewerSchemaVersion, TelemetryMessage
 from workflows.scraping.params import ScrapeParams
 from workflows.telemetry.messages import load_messages
@@ -25,16 +25,16 @@ from workflows.telemetry.scene import ScrapeScene
 
 def rebuild(run_dir: Path, path: Path) -> int:
     """Write ``path`` from the run's messages; how many telemetry frames it holds."""
-    job = read_json(run_dir / "job.json")
-    if not isinstance(job, dict) or job.get("kind") != "scrape":
-        raise ValueError(f"{run_dir}: not a scraping run's directory (job.json)")
-    messages = load_messages(run_dir / "messages.jsonl")
+    job = channel.read_job_file(run_dir)
+    if job["kind"] != "scrape":
+        raise ValueError(f"{run_dir}: a {job['kind']} job, not a scraping run")
+    messages = load_messages(run_dir / channel.MESSAGES)
     frames = sum(isinstance(msg, TelemetryMessage) for msg in messages)
     if frames == 0:
         return 0
     scene = ScrapeScene.for_run(ScrapeParams.model_validate(job["params"]))
     partial = path.with_name(f".{path.name}.rebuild-{os.getpid()}")
-    recorder = RerunRecorder(partial, scene=scene, recording_id=str(job.get("id", run_dir.name)), name=job.get("id"))
+    recorder = RerunRecorder(partial, scene=scene, recording_id=str(job["id"]), name=str(job["id"]))
     try:
         for msg in messages:
             recorder.put(msg)

@@ -10,12 +10,12 @@ pipe's other end, so that a replay never outlives the service, however the servi
 from __future__ import annotations
 
 import argparse
-import json
 import signal
 import sys
 import threading
 from pathlib import Path
 
+from server.jobs import channel
 from workflows.messages import NewerSchemaVersion
 from workflows.scraping.params import ScrapeParams
 from workflows.telemetry.messages import load_messages
@@ -30,7 +30,7 @@ def main(argv: list[str]) -> int:
     parser.add_argument("--port", type=int, required=True)
     parser.add_argument("--until-stdin-closes", action="store_true", help="stop when standard input ends")
     args = parser.parse_args(argv)
-    job = json.loads((args.run_dir / "job.json").read_text())
+    job = channel.read_job_file(args.run_dir)
     scene = ScrapeScene.for_run(ScrapeParams.model_validate(job["params"]))
     try:
         messages = load_messages(args.run_dir / "messages.jsonl")

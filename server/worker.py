@@ -9,7 +9,6 @@ operator when stuck, and the restarted service re-attaches to it.
 from __future__ import annotations
 
 import contextlib
-import json
 import logging
 import os
 import sys
@@ -19,7 +18,6 @@ from pathlib import Path
 from typing import Any
 
 from server.jobs import channel
-from workflows.files import atomic_write_text
 from workflows.jobs import RUNNERS, Stopped
 from workflows.messages import ResultMessage
 from workflows.protocols import CommandQueue
@@ -64,7 +62,7 @@ def main(argv: list[str]) -> int:
     run_dir = Path(argv[0]).resolve()
     lower_priority(int(os.environ.get("SCRAPELAB_WORKER_NICE", "0")))
     limit_threads(os.environ.get("SCRAPELAB_TORCH_THREADS"))
-    job = json.loads((run_dir / channel.JOB_FILE).read_text())
+    job = channel.read_job_file(run_dir)
     channel.Heartbeat(run_dir).start()
     sink = channel.MessageWriter(run_dir)
     started = time.time()
@@ -76,7 +74,7 @@ def main(argv: list[str]) -> int:
             return
         outcome["duration_s"] = round(time.time() - started, 3)
         sink(ResultMessage(state=outcome["state"], reason=outcome["reason"], summary=outcome.get("result")))
-        atomic_write_text(run_dir / channel.EXIT, json.dumps(outcome, indent=2, default=str))
+        channel.write_exit(run_dir, outcome)
         reported.append(outcome)
 
     commands = CommandQueue()

@@ -60,6 +60,14 @@ def write_job_file(run_dir: Path, job_id: str, kind: str, params: dict[str, Any]
         raise
 
 
+def read_job_file(run_dir: Path) -> dict[str, Any]:
+    """``job.json``: the job as its worker runs it (id, kind, params); raises ValueError if unreadable."""
+    job = read_json(run_dir / JOB_FILE)
+    if not isinstance(job, dict) or not {"id", "kind", "params"} <= set(job):
+        raise ValueError(f"{run_dir / JOB_FILE} is missing or not a job (id, kind, params)")
+    return job
+
+
 def read_messages(run_dir: Path, offset: int) -> tuple[list[dict[str, Any]], int]:
     """Complete lines of ``messages.jsonl`` from byte ``offset`` (wire dicts); returns them and the
     new offset. A line still being written (no newline yet) is left for the next read."""

@@ -2,12 +2,13 @@
 
 from __future__ import annotations
 
-import json
+import contextlib
 from pathlib import Path
 from typing import Any
 
 from server.jobs import channel
-from workflows.files import read_jsonl
+from workflows.files import read_json, read_jsonl
+from workflows.messages import MetricsMessage, parse_message
 from workflows.training.experiment import mean_curve
 
 
@@ -15,12 +16,10 @@ def job_metrics(kind: str, run_dir: Path, params: dict[str, Any]) -> dict[str, A
     if kind == "train":
         return training_metrics(run_dir, params)
     if kind == "scrape":
-        messages, _ = channel.read_messages(run_dir, 0)
-        return {"kind": kind, "passes": [m["record"] for m in messages if m.get("type") == "metrics"]}
-    try:
-        result = json.loads((run_dir / "result.json").read_text())
-    except (FileNotFoundError, json.JSONDecodeError):
-        result = {}
+        lines, _ = channel.read_messages(run_dir, 0)
+        return {"kind": kind, "passes": [m.record for m in _metrics(lines)]}
+    found = read_json(run_dir / "result.json")
+    result = found if isinstance(found, dict) else {}
     return {"kind": kind, "episodes": result.get("per_episode", []), "success_rate": result.get("success_rate")}
 
 
@@ -31,10 +30,7 @@ def training_metrics(run_dir: Path, params: dict[str, Any]) -> dict[str, Any]:
     per_seed: dict[str, dict[str, Any]] = {}
     for name, directory in dirs.items():
         records = read_jsonl(directory / "metrics.jsonl")
-        try:
-            progress = json.loads((directory / "progress.json").read_text())
-        except (FileNotFoundError, json.JSONDecodeError):
-            progress = None
+        progress = read_json(directory / "progress.json")
         per_seed[name] = {
             "evals": [r for r in records if r.get("type") == "eval"],
             "stages": [r for r in records if r.get("type") in ("stage", "stage_end")],
@@ -49,3 +45,17 @@ def training_metrics(run_dir: Path, params: dict[str, Any]) -> dict[str, Any]:
             "mean_return": mean_curve(evals, "mean_return") if evals else [],
         },
     }
+
+
+def _metrics(lines: list[dict[str, Any]]) -> list[MetricsMessage]:
+    """The metrics messages among a worker's lines (those this service cannot read are left out:
+    the supervisor recorded them as the job's ``unreadable_message`` events)."""
+    found = []
+    for line in lines:
+        if line.get("type") != "metrics":
+            continue
+        with contextlib.suppress(ValueError):
+            msg = parse_message(line)
+            if isinstance(msg, MetricsMessage):
+                found.append(msg)
+    return found

@@ -45,3 +45,21 @@ def state_log(recording) -> list[str]:
             for row in batch.column(batch.schema.get_field_index("TextLog:text")).to_pylist():
                 texts += [str(text) for text in row or []]
     return texts
+
+
+def test_a_terminal_evaluation_with_out_leaves_its_result_and_its_episodes_recording(tmp_path):
+    out = tmp_path / "evaluation"
+    done = subprocess.run(
+        [sys.executable, "-m", "scrapelab.cli", "evaluate", "--model", "default", "--episodes", "2", "--out", str(out)],
+        capture_output=True,
+        text=True,
+        timeout=300,
+        check=False,
+        stdin=subprocess.DEVNULL,
+    )
+    assert done.returncode == 0, done.stderr
+    printed = json.loads(done.stdout.strip().splitlines()[-1])
+    result = json.loads((out / "result.json").read_text())
+    assert result["success_rate"] == printed["success_rate"] and len(result["per_episode"]) == 2
+    rows = temporal_rows(out / "recording.rrd")
+    assert rows[paths.FORCE] == sum(episode["length"] for episode in result["per_episode"]) > 0

@@ -10,12 +10,12 @@ child processes that start in the background, so the run starts at once::
 
 In the run's own process instead (a test, a notebook)::
 
-    recorder = RerunRecorder(job_dir / "recording.rrd", scene=ScrapeScene.for_run(params))
+    recorder = RerunRecorder(run_dir / "recording.rrd", scene=ScrapeScene.for_run(params))
     view = ViserView(ScrapeScene.for_run(params), port=8081)
     run_scrape(params, telemetry=fan_out([recorder.sink, view.sink]))  # workflows.protocols.fan_out
     recorder.close(); view.close()
 
-Replay of a finished job: ``ViserReplay(load_messages(job_dir / "messages.jsonl"), scene, port=8082)``.
+Replay of a finished job: ``ViserReplay(load_messages(run_dir / "messages.jsonl"), scene, port=8082)``.
 
 The names below are loaded when first used: importing this package loads neither rerun nor viser.
 """

@@ -7,7 +7,7 @@ take the interpreter lock from the control loop at every wake-up, which cost the
 control-step rate on this 2-core machine (benchmarks/telemetry_overhead.py). Encoding the
 recording or drawing the scene takes none of the run's time::
 
-    recorder = SubprocessConsumer(RECORDER, job_dir / "recording.rrd", scene=scene, grpc_url=url)
+    recorder = SubprocessConsumer(RECORDER, run_dir / "recording.rrd", scene=scene, grpc_url=url)
     view = SubprocessConsumer(VIEW, scene, port=8081)
     view.ready().info["url"]  # where browsers connect
 
