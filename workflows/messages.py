@@ -58,6 +58,7 @@ class EventKind(StrEnum):
     retreat_skipped = "retreat_skipped"
     command_ignored = "command_ignored"
     bad_command = "bad_command"
+    powder_target_missed = "powder_target_missed"  # every region scraped, less powder recovered than asked
     # an evaluation
     episode_end = "episode_end"
     # the service, about the job
@@ -89,6 +90,7 @@ SEVERITY: dict[EventKind, Severity] = {
     EventKind.retreat_skipped: Severity.warning,
     EventKind.command_ignored: Severity.info,
     EventKind.bad_command: Severity.warning,
+    EventKind.powder_target_missed: Severity.warning,
     EventKind.episode_end: Severity.info,
     EventKind.submitted: Severity.info,
     EventKind.state: Severity.info,

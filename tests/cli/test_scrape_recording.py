@@ -29,7 +29,7 @@ def test_a_terminal_run_leaves_a_recording_that_rerun_reads(tmp_path):
     rows = temporal_rows(recording)
     assert rows[paths.FORCE] == summary["control_steps"] > 0
     assert rows[paths.EVENT_LOG] == len(summary["events"])
-    ended = f"result: succeeded (all selected regions scraped), powder recovered {summary['powder_recovered']}"
+    ended = f"result: succeeded ({summary['reason']}), powder recovered {summary['powder_recovered']}"
     assert state_log(recording)[-1].startswith(ended)  # and how it ended
     verified = subprocess.run(
         [RERUN_BINARY, "rrd", "verify", recording], env=rerun_env(tmp_path), capture_output=True, text=True, timeout=120

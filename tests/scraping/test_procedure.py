@@ -6,7 +6,7 @@ import threading
 import pytest
 from pydantic import BaseModel, ValidationError
 
-from workflows.messages import EventKind, Message, ProgressMessage, parse_message, to_wire
+from workflows.messages import SEVERITY, EventKind, Message, ProgressMessage, Severity, parse_message, to_wire
 from workflows.protocols import CommandQueue
 from workflows.scraping.params import ScrapeParams
 from workflows.scraping.runner import run_scrape
@@ -86,6 +86,52 @@ def test_force_over_the_limit_cuts_the_pass_and_retreats_at_once():
     index = next(i for i, m in enumerate(recorder.messages) if m["type"] == "event" and m["kind"] == "force_limit")
     assert recorder.messages[index + 1]["type"] == "state" and recorder.messages[index + 1]["state"] == "retreating"
     assert summary["state"] == "succeeded"
+
+
+def test_a_run_whose_passes_are_all_cut_succeeds_but_says_its_powder_target_was_not_met():
+    recorder = Recorder()
+    params = ScrapeParams(policy="scripted", regions=2, passes=2, force_limit_n=0.5)
+    summary = run_scrape(params, sink=recorder)
+    assert summary["state"] == "succeeded" and summary["passes_cut"] == 4
+    assert summary["powder_target"] == 0.95 and summary["target_met"] is False
+    recovered = f"{summary['powder_recovered'] * 100:.1f} %"
+    assert summary["reason"] == (
+        f"all selected regions scraped, but only {recovered} of the powder was recovered (target 95 %): "
+        "4 of 4 passes were cut by the force limit (|Fz| 0.5 N), so look at the forces on the scraper "
+        "against that limit and at the press force cap (press_force_n: 10 N)"
+    )
+    assert recorder.of("state")[-1]["reason"] == summary["reason"]  # what the job's exit_reason becomes
+    missed = [e for e in summary["events"] if e["kind"] == "powder_target_missed"]
+    assert len(missed) == 1 and missed[0]["passes_cut"] == 4 and missed[0]["powder_target"] == 0.95
+    assert missed[0]["message"] in summary["reason"]
+    assert SEVERITY[EventKind.powder_target_missed] is Severity.warning
+
+
+def test_a_target_that_more_passes_would_reach_names_the_passes_and_the_powder_map():
+    summary = run_scrape(ScrapeParams(policy="scripted", regions=2, passes=1, powder_target=1.0))
+    assert summary["state"] == "succeeded" and summary["target_met"] is False and summary["passes_cut"] == 0
+    assert "(target 100 %): every pass reached the bottom of the vial" in summary["reason"]
+    assert "powder map" in summary["reason"] and "more passes per region (now 1)" in summary["reason"]
+
+
+def test_a_scripted_run_meets_a_modest_target_and_says_nothing_more():
+    summary = run_scrape(ScrapeParams(policy="scripted", regions=3, passes=2, powder_target=0.3))
+    assert summary["powder_recovered"] >= 0.3
+    assert summary["state"] == "succeeded" and summary["target_met"] is True
+    assert summary["reason"] == "all selected regions scraped"
+    assert "powder_target_missed" not in kinds(summary)
+
+
+def test_regions_skipped_as_clean_count_as_recovered_against_the_target():
+    # One side of the vial holds all the powder: the clean side is skipped and costs the target nothing.
+    by_powder = {"policy": "scripted", "regions": 8, "passes": 1, "region_selection": "powder"}
+    one_side = ScrapeParams.model_validate({**by_powder, "powder": {"profile": "one_side"}, "powder_target": 0.85})
+    summary = run_scrape(one_side)
+    assert summary["regions_skipped"] and summary["powder_recovered"] >= 0.85 and summary["target_met"] is True
+    # Regions skipped with powder still on them are named among the reasons the target was missed.
+    missed = run_scrape(ScrapeParams.model_validate({**by_powder, "powder_threshold": 0.9}))
+    assert missed["regions_skipped"] and missed["target_met"] is False
+    assert f"the {len(missed['regions_skipped'])} regions skipped as clean still hold" in missed["reason"]
 
 
 def test_total_force_limit_is_configurable():
@@ -189,6 +235,8 @@ def test_powder_only_selection_skips_clean_regions():
         ({"vial": {"inner_radius": 0.002}}, "inner_radius"),
         ({"powder": {"profile": "stripes"}}, "profile"),
         ({"only_regions": [30]}, "does not exist"),
+        ({"powder_target": 1.5}, "powder_target"),
+        ({"powder_target": -0.2}, "powder_target"),
     ],
 )
 def test_bad_parameters_are_refused_before_anything_moves(raw, message):

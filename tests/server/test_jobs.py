@@ -15,7 +15,9 @@ def test_a_scraping_run_goes_from_queued_to_succeeded_and_keeps_its_record(servi
 
     # succeeded as soon as the run reported it; its worker's exit code once that has closed its viewers
     job = service.wait(submitted["id"], "succeeded", until=lambda j: j["exit_code"] is not None)
-    assert job["exit_reason"] == "all selected regions scraped"
+    # Two regions of 24, one pass each: done, but short of the default 95 % powder target, and it says so.
+    assert job["exit_reason"].startswith("all selected regions scraped, but only ")
+    assert job["result"]["target_met"] is False and job["result"]["powder_target"] == 0.95
     assert job["exit_code"] == 0
     assert job["result"]["passes_done"] == 2 and job["result"]["powder_recovered"] > 0.05
     assert job["started_at"] and job["finished_at"] and job["duration_s"] > 0

@@ -53,7 +53,7 @@ def test_bad_config_values_are_refused(overrides, message):
 
 
 def test_unknown_preset_names_the_choices():
-    with pytest.raises(ValueError, match="use one of cpu, paper"):
+    with pytest.raises(ValueError, match="use one of cpu, cpu_force_band, paper"):
         build_config("fastest")
 
 

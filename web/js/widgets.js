@@ -19,6 +19,20 @@ export function stateBadge(state) {
   return h("span", { class: `badge state-${state}`, "data-testid": "state", "data-state": state }, STATE_WORDS[state] || state);
 }
 
+/** Beside a succeeded scraping run that recovered less powder than its target: "target not met"
+ * with both figures. Nothing for a run that met it, nor for any other job. */
+export function targetBadge(job) {
+  const r = job.result;
+  if (job.kind !== "scrape" || job.state !== "succeeded" || r?.target_met !== false) return null;
+  const figures = `${fmtPercent(r.powder_recovered)} recovered, target ${fmtPercent(r.powder_target, 0)}`;
+  return h(
+    "span",
+    { class: "badge target-not-met", "data-testid": "target-not-met", title: "Less powder was recovered than the run's target: see its reason." },
+    "target not met",
+    h("span", { class: "badge-figures" }, ` · ${figures}`),
+  );
+}
+
 export const KIND_WORDS = { scrape: "scraping run", train: "training", evaluate: "evaluation" };
 
 /** One line for a job's progress (the jobs list; the page headers). */
@@ -278,11 +292,11 @@ export function filesList(jobId, { title = "Files", filter = () => true, emptyTe
 
 /** Title, state, who and when, and the stream status, for the top of a job page. */
 export function jobHeader(job, streamStatusEl) {
-  const badge = h("span", {}, stateBadge(job.state));
+  const badge = h("span", { class: "state-badges" }, stateBadge(job.state), targetBadge(job));
   const meta = h("p", { class: "meta" });
   const el = h("header", { class: "job-header" }, h("div", {}, h("p", { class: "crumbs" }, h("a", { href: "#/" }, "Jobs"), " / ", job.id), h("h1", {}, `${capitalise(KIND_WORDS[job.kind] || job.kind)} ${job.id} `, badge), meta), streamStatusEl);
   function update(next) {
-    fill(badge, stateBadge(next.state));
+    fill(badge, stateBadge(next.state), targetBadge(next));
     fill(
       meta,
       `Submitted by ${next.submitted_by} at ${fmtTime(next.created_at)}`,

@@ -52,10 +52,22 @@ class ScrapeEnv(RobotTaskEnv):
     Observation: ``observation`` = TCP position (m) and ``tanh(F / 10 N)`` of the contact force on the
     scraper; ``achieved_goal`` = TCP position; ``desired_goal`` = a target at the bottom of the vial.
     ``info`` carries the goal-independent reward terms (``r_contact``, ``r_vial``), the contact, the
-    raw force (``force``, N), vial displacement and tilt, and the powder removed and remaining.
+    true contact force (``force``, N), what the force sensor reported (``measured_force``, N: the
+    same unless ``randomisation.force_sensor`` is on), vial displacement and tilt, and the powder
+    removed and remaining.
 
-    Keyword arguments ``vial``, ``scraper``, ``powder``, ``reward``, ``start``, ``goal_height`` and
-    ``region_angle`` take the models of :mod:`workflows.envs.config` or plain dicts.
+    Keyword arguments ``vial``, ``scraper``, ``powder``, ``reward``, ``start``, ``goal_height``,
+    ``region_angle`` and ``randomisation`` take the models of :mod:`workflows.envs.config` or plain
+    dicts. Domain randomisation (off by default) is drawn at each reset from the env's own RNG, so
+    ``reset(seed=s)`` gives the same vial, sensor bias and latency every time: the vial's by the task,
+    the sensor's and the latency by the robot (from a stream of its own, so that turning the sensor
+    on does not change the vials, starts and goals drawn).
+
+    .. note:: With sensor noise, the observation carries the noisy reading while the reward's force
+       term reads the true force in ``info["force"]``: the reward is a simulation-only training
+       signal, so it can say what the real force was, and the policy learns to keep the *real* force
+       in the band through a biased, noisy sensor. Each reading's noise is drawn once, at the step,
+       and stored in the transition's ``info``; HER never redraws it.
 
     ``reset(options=...)`` accepts ``keep_powder`` (carry the powder map on, for multi-pass runs) and
     ``vial_rotation`` (turn the vial by this many radians before the episode).
@@ -75,7 +87,14 @@ class ScrapeEnv(RobotTaskEnv):
             sim = ScrapeSim(render_mode=render_mode, renderer=renderer, n_substeps=N_SUBSTEPS)
         sim.create_plane(z_offset=-0.4)
         sim.create_table(length=1.1, width=0.7, height=0.4, x_offset=-0.3)
-        robot = PandaScraper(sim, self.spec_.scraper, max_step=max_step)
+        randomisation = self.spec_.randomisation
+        robot = PandaScraper(
+            sim,
+            self.spec_.scraper,
+            max_step=max_step,
+            force_sensor=randomisation.force_sensor,
+            action_delay=randomisation.action_delay,
+        )
         task = Scrape(sim, robot, self.spec_)
         self._initial_state: int | None = None
         super().__init__(
@@ -111,8 +130,12 @@ class ScrapeEnv(RobotTaskEnv):
         super(RobotTaskEnv, self).reset(seed=seed, options=options)
         if seed is not None or self.task.np_random is None:
             self.task.np_random, _ = seeding.np_random(seed)
+            self.robot.np_random = np.random.default_rng(np.random.SeedSequence(seed).spawn(1)[0])
         options = options or {}
         with self.sim.no_rendering():
+            if self.task.rebuilds_vial:
+                # The scene is saved without a vial: each episode builds one of its own.
+                self.task.remove_vial()
             if self._initial_state is None:
                 self._initial_state = self.sim.save_state()
             else:
@@ -120,6 +143,7 @@ class ScrapeEnv(RobotTaskEnv):
             if "vial_rotation" in options:
                 self.task.vial_rotation = float(options["vial_rotation"])
             self.robot.reset()
+            self.robot.randomise_episode()
             self.task.reset(keep_powder=bool(options.get("keep_powder", False)))
             self.robot.teleport_tcp(self.task.start_position)
             # Contact points are those of the last simulated step, which restoreState leaves as they
@@ -144,6 +168,7 @@ class ScrapeEnv(RobotTaskEnv):
     def _info(self, observation: dict[str, np.ndarray]) -> dict[str, Any]:
         info = self.task.step_info()
         info["force"] = self.robot.last_force.copy()
+        info["measured_force"] = self.robot.last_measured_force.copy()
         info["is_success"] = bool(self.task.is_success(observation["achieved_goal"], observation["desired_goal"], info))
         return info
 

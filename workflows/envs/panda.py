@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections import deque
 from typing import Any
 
 import numpy as np
@@ -9,7 +10,7 @@ import pybullet
 from gymnasium import spaces
 from panda_gym.envs.core import PyBulletRobot
 
-from workflows.envs.config import ScraperSpec
+from workflows.envs.config import ForceSensorRandomisation, ScraperSpec
 from workflows.envs.scraper_urdf import BLADE_LINK, HANDLE_LINK, TIP_LINK, panda_with_scraper_urdf
 from workflows.envs.sim import ScrapeSim
 
@@ -41,6 +42,13 @@ class PandaScraper(PyBulletRobot):
        inertial and motor-servo transients of position control; taring those out is noisy at 25 Hz.
        The contact force is what a tared F/T sensor measures in steady state, is exactly zero in free
        space, and is the collision-detection signal the paper's simulation used.
+
+    Domain randomisation of the robot (off by default): ``force_sensor`` adds a bias drawn per
+    episode and white noise per reading to what the policy observes (:attr:`last_measured_force`,
+    ``info["measured_force"]``); :attr:`last_force` stays the true contact force (``info["force"]``,
+    what the reward and a run's force limit use). ``action_delay`` is a range of control latency,
+    drawn per episode: each action takes effect that many steps later (the arm holds until then).
+    Both draw from :attr:`np_random`, which the env seeds on ``reset(seed=...)``.
     """
 
     def __init__(
@@ -49,9 +57,17 @@ class PandaScraper(PyBulletRobot):
         scraper: ScraperSpec,
         base_position: np.ndarray | None = None,
         max_step: float = 0.0025,
+        force_sensor: ForceSensorRandomisation | None = None,
+        action_delay: tuple[int, int] | None = None,
     ) -> None:
         self.scraper = scraper
         self.max_step = max_step
+        self.force_sensor = force_sensor or ForceSensorRandomisation()
+        self.action_delay_range = action_delay
+        self.np_random = np.random.default_rng()
+        self.force_bias = np.zeros(3)
+        self.action_delay = 0
+        self._pending_actions: deque[np.ndarray] = deque()
         action_space = spaces.Box(-1.0, 1.0, shape=(3,), dtype=np.float32)
         super().__init__(
             sim,
@@ -74,6 +90,7 @@ class PandaScraper(PyBulletRobot):
         self._upper = np.array([i[9] for i in info])
         self._fingers_closed = np.array([scraper.handle_radius] * 2)
         self.last_force = np.zeros(3)
+        self.last_measured_force = self.last_force
         self.joint_targets = np.zeros(len(self.joint_indices))
         self._joint_list = self.joint_indices.tolist()
         self._zeros = [0.0] * len(self._joint_list)
@@ -82,6 +99,10 @@ class PandaScraper(PyBulletRobot):
     # -- commands ---------------------------------------------------------------------------
     def set_action(self, action: np.ndarray) -> None:
         action = np.clip(np.asarray(action, dtype=np.float64), -1.0, 1.0)
+        if self.action_delay:
+            # Latency: the action of ``action_delay`` steps ago takes effect; until then, hold.
+            self._pending_actions.append(action)
+            action = self._pending_actions.popleft() if len(self._pending_actions) > self.action_delay else np.zeros(3)
         # From where the TCP is, as panda-gym does: a blade held back by the wall presses with a
         # force proportional to the commanded step (about 160 N per unit action), never winding up.
         pos, orn = self.sim.get_link_state(self.body_id, self.tip_link)[:2]
@@ -160,15 +181,36 @@ class PandaScraper(PyBulletRobot):
                 force += cp[9] * np.asarray(cp[7])
                 force -= cp[10] * np.asarray(cp[11]) + cp[12] * np.asarray(cp[13])
         self.last_force = force
+        self.last_measured_force = self._sensor_reading(force)
         return force
 
+    def _sensor_reading(self, force: np.ndarray) -> np.ndarray:
+        """What the force sensor reports for the true ``force``: with its bias and noise, when on."""
+        sensor = self.force_sensor
+        if sensor.noise_std == 0.0 and sensor.bias == 0.0:
+            return force
+        reading = force + self.force_bias
+        if sensor.noise_std > 0.0:
+            reading = reading + self.np_random.normal(0.0, sensor.noise_std, size=3)
+        return reading
+
     def get_obs(self) -> np.ndarray:
-        force = self.measure_force()
-        return np.concatenate([self.get_tcp_position(), np.tanh(force / FORCE_SCALE)])
+        self.measure_force()
+        return np.concatenate([self.get_tcp_position(), np.tanh(self.last_measured_force / FORCE_SCALE)])
 
     def reset(self) -> None:
         self.set_joint_angles(np.concatenate([NEUTRAL_JOINTS, self._fingers_closed]))
         self.last_force = np.zeros(3)
+        self.last_measured_force = self.last_force
+        self._pending_actions.clear()
+
+    def randomise_episode(self) -> None:
+        """Draw this episode's sensor bias and control latency (nothing is drawn for what is off)."""
+        if self.force_sensor.bias > 0.0:
+            self.force_bias = self.np_random.uniform(-self.force_sensor.bias, self.force_sensor.bias, size=3)
+        if self.action_delay_range is not None:
+            low, high = self.action_delay_range
+            self.action_delay = int(self.np_random.integers(low, high + 1))
 
 
 def _orientation_error(desired: np.ndarray, current: tuple[float, ...] | np.ndarray) -> np.ndarray:

@@ -11,7 +11,7 @@ import numpy as np
 import pybullet
 from panda_gym.envs.core import Task
 
-from workflows.envs.config import TaskSpec, VialSpec
+from workflows.envs.config import ForceBandSpec, RewardVariant, TaskSpec, VialSpec
 from workflows.envs.powder import PowderMap
 from workflows.envs.sim import ScrapeSim
 
@@ -34,10 +34,11 @@ def floor_centre(vial: VialSpec) -> np.ndarray:
     return VIAL_POSITION + np.array([0.0, 0.0, vial.floor_thickness])
 
 
-def wall_reach_y(spec: TaskSpec, x: float) -> float:
+def wall_reach_y(spec: TaskSpec, x: float, vial: VialSpec | None = None) -> float:
     """How far along +y (from the vial axis) the TCP can go at lateral offset ``x`` before the flat
-    blade rests against the curved wall in front of it, m."""
-    reach = spec.vial.inner_radius * math.cos(math.pi / spec.vial.segments)  # flat segments lie a bit inside
+    blade rests against the curved wall in front of it, m (``vial``: the episode's, default the spec's)."""
+    vial = vial or spec.vial
+    reach = vial.inner_radius * math.cos(math.pi / vial.segments)  # flat segments lie a bit inside
     corner = abs(x) + spec.scraper.blade_width / 2
     return math.sqrt(max(reach**2 - corner**2, 0.0)) - spec.scraper.blade_thickness / 2
 
@@ -49,6 +50,20 @@ class ScraperTool(Protocol):
     blade_link: int
 
     def get_tcp_position(self) -> np.ndarray: ...
+
+
+def force_band_term(force: np.ndarray, band: ForceBandSpec) -> np.ndarray:
+    """``R_force`` of :class:`~workflows.envs.config.ForceBandSpec` for forces of shape ``(..., 3)``, N.
+
+    Only the force goes in (the true contact force stored in ``info["force"]``), so it is as valid
+    on a relabelled transition from the past as on the step that produced it.
+    """
+    force = np.asarray(force, dtype=np.float64)
+    normal = np.hypot(force[..., 0], force[..., 1])  # the wall's normal is horizontal
+    magnitude = np.linalg.norm(force, axis=-1)
+    light = np.where(normal > 0.0, np.clip((band.min_normal_n - normal) / band.min_normal_n, 0.0, 1.0), 0.0)
+    over = np.clip((magnitude - band.max_n) / (band.limit_n - band.max_n), 0.0, 1.0)
+    return -band.w_light * light - band.w_over * over - band.w_limit * (magnitude > band.limit_n)
 
 
 @dataclass
@@ -136,7 +151,13 @@ class Scrape(Task):
     Reward (the paper's equation): ``R = R_goal + w0 * R_contact + w1 * R_vial`` with
     ``R_goal = -||goal - achieved||`` (in ``reward.distance_unit``, centimetres by default),
     ``R_contact = -1`` while the TCP is inside the vial and the blade does not touch the wall,
-    ``R_vial = -0.1`` once the vial has moved more than 2 cm.
+    ``R_vial = -0.1`` once the vial has moved more than 2 cm. ``reward.variant="force_band"`` adds
+    ``R_force`` (:func:`force_band_term`), from the true contact force in ``info["force"]``.
+
+    With ``spec.randomisation.vial`` on, each episode has a vial of its own (:attr:`vial`), rebuilt
+    at reset where its shape, mass or rack differ: the goal, the inside test and the contacts follow
+    it. Its position error moves the vial, not the start or the goal: those stay where the robot
+    believes the vial is, as on a real bench.
 
     .. warning:: ``compute_reward`` is called by HER on relabelled batches from the past, so it never
        reads the simulator: the contact and vial terms of each transition travel in its ``info``
@@ -148,7 +169,9 @@ class Scrape(Task):
         super().__init__(sim)
         self.spec = spec
         self.tool = tool
-        self.vial_id = create_vial(sim, spec.vial, VIAL_POSITION)
+        self.vial = spec.vial  # this episode's vial (the spec's unless randomised)
+        self.vial_offset = np.zeros(3)  # where it stands off its nominal place (position error)
+        self.vial_id: int | None = create_vial(sim, spec.vial, VIAL_POSITION)
         self.powder = PowderMap(spec.powder)
         self.vial_rotation = 0.0
         self.start_position = np.zeros(3)
@@ -158,33 +181,80 @@ class Scrape(Task):
         self.last_report = StepReport(False, 0.0, False, 0.0, 0.0, 0.0)
         self.np_random = np.random.default_rng()
 
+    @property
+    def rebuilds_vial(self) -> bool:
+        """Whether each episode builds a vial body of its own (the env saves its scene without one)."""
+        return self.spec.randomisation.vial.changes_body
+
+    @property
+    def reward_info_keys(self) -> tuple[str, ...]:
+        """The ``info`` fields :meth:`compute_reward` reads (what HER's stored infos must keep)."""
+        if self.spec.reward.variant is RewardVariant.force_band:
+            return ("r_contact", "r_vial", "force")
+        return ("r_contact", "r_vial")
+
+    def remove_vial(self) -> None:
+        if self.vial_id is not None:
+            self.sim.physics_client.removeBody(self.vial_id)
+            del self.sim._bodies_idx["vial"]
+            self.vial_id = None
+
     # -- episode ----------------------------------------------------------------------------
     def reset(self, keep_powder: bool = False) -> None:
-        """Sample a start and a goal, stand the vial upright (with its current rotation)."""
+        """Sample this episode's vial (when randomised; ``keep_powder``: the same vial goes on), a
+        start and a goal; stand the vial upright (with its current rotation)."""
+        self._randomise_vial(redraw=not keep_powder)
         self.place_vial_upright()
         if not keep_powder:
             self.powder.reset()
         start = self.spec.start
         offset = self.np_random.uniform(np.array(start.low), np.array(start.high))
+        offset[2] += self.vial.height - self.spec.vial.height  # start regions move with the rim
         self.start_position = self.vial_floor_centre() + offset
         self.goal = self._sample_goal()
         self.last_report = StepReport(False, 0.0, False, 0.0, 0.0, 0.0)
 
+    def _randomise_vial(self, redraw: bool = True) -> None:
+        """Draw this episode's vial from ``spec.randomisation.vial`` (nothing is drawn for what is off);
+        without ``redraw``, the last episode's vial is built again (the next pass over the same vial)."""
+        if not redraw:
+            self._build_vial()
+            return
+        vary, rng = self.spec.randomisation.vial, self.np_random
+        update: dict[str, Any] = {}
+        for name in ("inner_radius", "height", "friction", "mass"):
+            bounds = getattr(vary, name)
+            if bounds is not None:
+                update[name] = float(rng.uniform(*bounds))
+        if vary.free_probability is not None:
+            update["in_rack"] = bool(rng.random() >= vary.free_probability)
+        if vary.position_error > 0.0:
+            self.vial_offset = np.append(rng.uniform(-vary.position_error, vary.position_error, size=2), 0.0)
+        self.vial = self.spec.vial.model_copy(update=update) if update else self.spec.vial
+        self._build_vial()
+
+    def _build_vial(self) -> None:
+        """Give the scene this episode's vial: a body of its own, or the friction on the one there."""
+        if self.rebuilds_vial:
+            self.remove_vial()
+            self.vial_id = create_vial(self.sim, self.vial, VIAL_POSITION)
+        elif self.spec.randomisation.vial.friction is not None and self.vial_id is not None:
+            for link in range(-1, self.sim.physics_client.getNumJoints(self.vial_id)):
+                self.sim.physics_client.changeDynamics(self.vial_id, link, lateralFriction=self.vial.friction)
+        self._blade_half_angle = math.asin(min(1.0, self.spec.scraper.blade_width / 2 / self.vial.inner_radius))
+
     def _sample_goal(self) -> np.ndarray:
-        half = self.spec.vial.inner_radius * math.sin(self.spec.region_angle / 2)
+        half = self.vial.inner_radius * math.sin(self.spec.region_angle / 2)
         x = float(self.np_random.uniform(-half, half))
-        y = wall_reach_y(self.spec, x)  # the blade rests against the wall there
+        y = wall_reach_y(self.spec, x, self.vial)  # the blade rests against the wall there
         z = float(self.np_random.uniform(*self.spec.goal_height))
         return self.vial_floor_centre() + np.array([x, y - 0.0003, z])
 
     def place_vial_upright(self) -> None:
         client = self.sim.physics_client
-        vial = self.spec.vial
-        position = [
-            VIAL_POSITION[0],
-            VIAL_POSITION[1],
-            VIAL_POSITION[2] + vial.floor_thickness + vial.height * _COM_HEIGHT_FRACTION,
-        ]
+        vial = self.vial
+        place = VIAL_POSITION + self.vial_offset
+        position = [place[0], place[1], place[2] + vial.floor_thickness + vial.height * _COM_HEIGHT_FRACTION]
         orientation = client.getQuaternionFromEuler([0, 0, VIAL_BASE_YAW + self.vial_rotation])
         client.resetBasePositionAndOrientation(self.vial_id, position, orientation)
         client.resetBaseVelocity(self.vial_id, [0, 0, 0], [0, 0, 0])
@@ -212,7 +282,7 @@ class Scrape(Task):
         # The body's reported position is its centre of mass; shift back to the frame origin.
         inv_pos, inv_orn = pybullet.invertTransform(pos, orn)
         local = np.asarray(pybullet.multiplyTransforms(inv_pos, inv_orn, point.tolist(), [0, 0, 0, 1])[0])
-        return local + np.array([0.0, 0.0, self.spec.vial.height * _COM_HEIGHT_FRACTION])
+        return local + np.array([0.0, 0.0, self.vial.height * _COM_HEIGHT_FRACTION])
 
     # -- per step ---------------------------------------------------------------------------
     def update(self, scrape: bool = True) -> StepReport:
@@ -227,11 +297,11 @@ class Scrape(Task):
         # One read of the vial's pose serves the frame change, the displacement and the tilt.
         pos, orn = self.sim.get_base_pose(self.vial_id)
         inv_pos, inv_orn = pybullet.invertTransform(pos, orn)
-        com_offset = self.spec.vial.height * _COM_HEIGHT_FRACTION
+        com_offset = self.vial.height * _COM_HEIGHT_FRACTION
         local_tip = pybullet.multiplyTransforms(inv_pos, inv_orn, tip.tolist(), _IDENTITY)[0]
         prev_z = pybullet.multiplyTransforms(inv_pos, inv_orn, self._prev_tip.tolist(), _IDENTITY)[0][2] + com_offset
         tip_z = local_tip[2] + com_offset
-        vial = self.spec.vial
+        vial = self.vial
         inside = math.hypot(local_tip[0], local_tip[1]) < vial.inner_radius and 0.0 <= tip_z <= vial.height
         removed = 0.0
         if scrape and wall_force >= self.spec.powder.contact_threshold:
@@ -289,6 +359,21 @@ class Scrape(Task):
         desired_goal: np.ndarray,
         info: Mapping[str, Any] | Sequence[Mapping[str, Any]] | None = None,
     ) -> np.ndarray:
+        weights = self.spec.reward
+        if weights.variant is RewardVariant.force_band:
+            paper = self._paper_reward(achieved_goal, desired_goal, info)
+            shape = np.shape(paper)
+            force = _info_terms(info, "force", (*shape, 3))
+            return np.asarray(paper + force_band_term(force, weights.force_band), dtype=np.float32)
+        return self._paper_reward(achieved_goal, desired_goal, info)
+
+    def _paper_reward(
+        self,
+        achieved_goal: np.ndarray,
+        desired_goal: np.ndarray,
+        info: Mapping[str, Any] | Sequence[Mapping[str, Any]] | None,
+    ) -> np.ndarray:
+        """``R_goal + w0 * R_contact + w1 * R_vial``, float32, for one transition or a batch."""
         weights = self.spec.reward
         if isinstance(info, Mapping) and np.ndim(achieved_goal) == 1 and "r_contact" in info and "r_vial" in info:
             # One transition (every env step): plain floats, no batch machinery.

@@ -57,6 +57,18 @@ class ScrapeParams(BaseModel):
     powder_threshold: Annotated[
         float, Field(ge=0.0, le=1.0, description="A region is clean below this fraction of its powder left.")
     ] = 0.02
+    powder_target: Annotated[
+        float,
+        Field(
+            ge=0.0,
+            le=1.0,
+            description=(
+                "Fraction of the vial's powder (0 to 1) a run should recover. A run that scrapes every "
+                "selected region but recovers less still succeeds, with target_met false and a reason that "
+                "says how much was left and why."
+            ),
+        ),
+    ] = 0.95
     only_regions: Annotated[
         list[Annotated[int, Field(ge=0, le=MAX_REGIONS - 1)]] | None,
         Field(max_length=MAX_REGIONS, description="Scrape only these regions (distinct, each below regions)."),

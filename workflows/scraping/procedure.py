@@ -5,7 +5,10 @@ pose to a goal at the bottom of the vial, one 50-step episode, then back to the 
 scraper back, turn the vial by one region. A force over the limit cuts the pass and retreats in the
 same control step. A retreat the tool cannot follow (jammed) for ``stuck_timeout_s`` puts the run in
 ``needs_attention``: the robot holds still until an operator sends ``reset`` (freed by hand: re-home,
-redo the interrupted pass) or ``abort``. A toppled vial fails the run.
+redo the interrupted pass) or ``abort``. A toppled vial fails the run. A run that scraped every
+selected region succeeds; when it recovered less powder than ``powder_target`` its reason says so,
+how much and why (passes cut by a force limit, passes short of the bottom), and it says so in an
+event, so that a partial success never reads as a plain one.
 """
 
 from __future__ import annotations
@@ -38,6 +41,7 @@ PASS_STEPS = 50
 RETREAT_STEPS = 80
 AT_START = 0.003  # m: the retreat is done within this distance of the start pose
 FOLLOW = 0.0003  # m per control step: less than this while retreating is "not following"
+ALL_SCRAPED = "all selected regions scraped"  # a succeeded run's reason, then what fell short
 
 
 class RunState(StrEnum):
@@ -206,8 +210,14 @@ class ScrapingRun:
         )
 
     def powder_recovered(self) -> float:
+        """The fraction of the vial's powder off its wall, over every region: one that a powder-based
+        selection skipped as clean counts as recovered (it holds under ``powder_threshold`` of its own)."""
         initial = float(self.robot.initial_powder().sum())
         return 1.0 - float(self.robot.powder_map().sum()) / initial if initial > 0 else 0.0
+
+    def target_met(self) -> bool:
+        """Whether the run recovered ``powder_target``, judged on the figure its summary shows."""
+        return round(self.powder_recovered(), 6) >= self.params.powder_target
 
     # -- the procedure ----------------------------------------------------------------------------
     def run(self) -> dict[str, Any]:
@@ -246,7 +256,7 @@ class ScrapingRun:
         elif outcome.end == "failed":
             final, reason = RunState.failed, outcome.reason
         else:
-            final, reason = RunState.succeeded, "all selected regions scraped"
+            final, reason = RunState.succeeded, self._scraped_reason()
         self._set_state(final, reason)
         return self.summary()
 
@@ -306,7 +316,7 @@ class ScrapingRun:
                 cut = "force_limit"
                 self._event(
                     EventKind.force_limit,
-                    f"|Fz| {fz:.1f} N over the {params.force_limit_n:.0f} N limit: pass cut, retreating",
+                    f"|Fz| {fz:.1f} N over the {params.force_limit_n:g} N limit: pass cut, retreating",
                     force_n=round(fz, 2),
                 )
                 break
@@ -314,7 +324,7 @@ class ScrapingRun:
                 cut = "total_force_limit"
                 self._event(
                     EventKind.total_force_limit,
-                    f"|F| {magnitude:.1f} N over the {params.total_force_limit_n:.0f} N limit: pass cut, retreating",
+                    f"|F| {magnitude:.1f} N over the {params.total_force_limit_n:g} N limit: pass cut, retreating",
                     force_n=round(magnitude, 2),
                 )
                 break
@@ -424,6 +434,68 @@ class ScrapingRun:
         return _Outcome("aborted", f"aborted by {command.by or 'operator'}")
 
     # -- results ----------------------------------------------------------------------------------
+    def _scraped_reason(self) -> str:
+        """The reason of a run that scraped every selected region; when it recovered less powder
+        than its target, how much, and what a chemist should look at (also sent as an event)."""
+        if self.target_met():
+            return ALL_SCRAPED
+        recovered, target = self.powder_recovered(), self.params.powder_target
+        shortfall = (
+            f"only {_percent_below(recovered)} of the powder was recovered (target {_percent(target)}): "
+            f"{self._why_powder_was_left()}"
+        )
+        self._event(
+            EventKind.powder_target_missed,
+            shortfall,
+            powder_recovered=round(recovered, 6),
+            powder_target=target,
+            passes_cut=self._passes_cut(),
+        )
+        return f"{ALL_SCRAPED}, but {shortfall}"
+
+    def _powder_left_in(self, regions: list[int]) -> float:
+        """The fraction of the vial's powder still on the wall of these regions."""
+        initial = float(self.robot.initial_powder().sum())
+        if not regions or initial <= 0:
+            return 0.0
+        sectors = np.unique(np.concatenate([self.region_sectors(region) for region in regions]))
+        return float(self.robot.powder_map()[sectors].sum()) / initial
+
+    def _passes_cut(self) -> int:
+        return sum(1 for p in self.record.passes if p.cut_by is not None)
+
+    def _why_powder_was_left(self) -> str:
+        params = self.params
+        done = len(self.record.passes)
+        cut = self._passes_cut()
+        short = sum(1 for p in self.record.passes if not p.reached_goal and p.cut_by is None)
+        causes = []
+        if cut:
+            limits = f"|Fz| {params.force_limit_n:g} N" + (
+                f", |F| {params.total_force_limit_n:g} N" if params.total_force_limit_n is not None else ""
+            )
+            cap = "off" if params.press_force_n is None else f"{params.press_force_n:g} N"
+            causes.append(
+                f"{cut} of {done} passes were cut by the force limit ({limits}), so look at the forces on the "
+                f"scraper against that limit and at the press force cap (press_force_n: {cap})"
+            )
+        if short:
+            causes.append(f"{short} of {done} passes ended short of the bottom of the vial")
+        if params.only_regions:
+            causes.append(f"only {len(params.only_regions)} of the {params.regions} regions were selected")
+        left_in_skipped = self._powder_left_in(self.record.skipped_regions)
+        if left_in_skipped >= 0.001:
+            causes.append(
+                f"the {len(self.record.skipped_regions)} regions skipped as clean still hold "
+                f"{_percent_below(left_in_skipped)} of the powder (powder_threshold: {params.powder_threshold:g})"
+            )
+        if done and not (cut or short):
+            causes.append(
+                "every pass reached the bottom of the vial, so look at the powder map for where powder is "
+                f"left; more passes per region (now {params.passes}) may recover it"
+            )
+        return "; ".join(causes) or "no pass ran"
+
     def summary(self) -> dict[str, Any]:
         regions: dict[int, dict[str, Any]] = {}
         for result in self.record.passes:
@@ -439,10 +511,13 @@ class ScrapingRun:
             "state": self.state.value,
             "reason": self.reason,
             "powder_recovered": round(self.powder_recovered(), 6),
+            "powder_target": self.params.powder_target,
+            "target_met": self.target_met(),
             "regions_scraped": sorted(regions),
             "regions_skipped": self.record.skipped_regions,
             "passes_done": len(self.record.passes),
             "passes_reached_goal": sum(int(p.reached_goal) for p in self.record.passes),
+            "passes_cut": self._passes_cut(),
             "duration_s": round(wall, 3),
             "sim_time_s": round(sim_time, 3),
             "real_time_factor": round(sim_time / wall, 2) if wall > 0 else None,
@@ -452,3 +527,12 @@ class ScrapingRun:
             "events": self.log.events,
             "params": self.params.model_dump(mode="json", by_alias=True),
         }
+
+
+def _percent(fraction: float) -> str:
+    return f"{fraction * 100:.4g} %"
+
+
+def _percent_below(fraction: float) -> str:
+    """Rounded down to 0.1 %, so that a run just short of its target never reads as meeting it."""
+    return f"{math.floor(round(fraction * 1000, 6)) / 10:.1f} %"

@@ -2,7 +2,9 @@
 
 Hyperparameter files follow rl-baselines3-zoo's layout: a YAML mapping from a name (a preset, or an
 env id) to hyperparameters. ``workflows/training/hyperparams.yml`` holds the presets ``paper`` (the
-table in the paper) and ``cpu`` (tuned for a 2-core machine without GPU).
+table in the paper), ``cpu`` (tuned for a 2-core machine without GPU) and ``cpu_force_band`` (``cpu``
+with the force-band reward variant, :class:`~workflows.envs.config.ForceBandSpec`). A preset may
+set ``env_kwargs`` too; a run's own ``env_kwargs`` are merged over them field by field.
 
 A training job's parameters (:class:`TrainParams`) are a TrainConfig with its seeds. Every number is
 finite and every list bounded: the service stores what a client sends.
@@ -95,7 +97,9 @@ class TrainConfig(_Model):
     algo: Algo = Algo.tqc
     env_id: Annotated[str, Field(max_length=128, json_schema_extra={"enum": list(ENV_IDS)})] = ENV_IDS[0]
     env_kwargs: dict[str, Any] = Field(
-        default_factory=dict, max_length=len(TaskSpec.model_fields), description="vial, scraper, powder, reward, ..."
+        default_factory=dict,
+        max_length=len(TaskSpec.model_fields),
+        description="vial, scraper, powder, reward (its variant), randomisation, ...",
     )
     preset: Annotated[str, Field(max_length=64)] = DEFAULT_PRESET
     hyperparams: Hyperparams = Field(default_factory=Hyperparams)
@@ -202,7 +206,20 @@ def with_preset(preset: str, overrides: dict[str, Any], hyperparams_file: Path |
     entry = dict(presets[preset])
     overrides = dict(overrides)
     hyper = {**entry.pop("hyperparams", {}), **(overrides.pop("hyperparams", None) or {})}
-    return {**entry, **overrides, "preset": preset, "hyperparams": hyper}
+    merged = {**entry, **overrides, "preset": preset, "hyperparams": hyper}
+    preset_env = entry.get("env_kwargs")
+    if isinstance(preset_env, dict) and isinstance(overrides.get("env_kwargs"), dict):
+        # A preset's env_kwargs (its reward variant, say) stay unless a field overrides them.
+        merged["env_kwargs"] = _deep_merged(preset_env, overrides["env_kwargs"])
+    return merged
+
+
+def _deep_merged(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
+    merged = dict(base)
+    for key, value in over.items():
+        nested = isinstance(value, dict) and isinstance(base.get(key), dict)
+        merged[key] = _deep_merged(base[key], value) if nested else value
+    return merged
 
 
 def load_config_file(path: Path, preset: str | None = None) -> TrainConfig:

@@ -64,17 +64,20 @@ class GoalScaling(gym.ObservationWrapper):
         self.env.unwrapped.set_start_region(region)  # type: ignore[attr-defined]
 
 
-REWARD_INFO_KEYS = ("r_contact", "r_vial", "is_success")
-
-
 class RewardTermsOnly(gym.Wrapper):
     """Keeps only the reward terms in ``info``: HER deep-copies the info of every sampled
     transition (``copy_info_dict=True``), and the full info (force arrays, powder, ...) made that copy
-    the largest cost of a gradient step."""
+    the largest cost of a gradient step. The terms are those the task's reward reads
+    (``task.reward_info_keys``: the force too for the ``force_band`` variant) and ``is_success``."""
+
+    def __init__(self, env: gym.Env) -> None:
+        super().__init__(env)
+        task = env.unwrapped.task  # type: ignore[attr-defined]
+        self.keys = (*task.reward_info_keys, "is_success")
 
     def step(self, action: Any) -> tuple[Any, Any, bool, bool, dict[str, Any]]:
         obs, reward, terminated, truncated, info = self.env.step(action)
-        return obs, reward, terminated, truncated, {key: info[key] for key in REWARD_INFO_KEYS}
+        return obs, reward, terminated, truncated, {key: info[key] for key in self.keys}
 
 
 def make_env(

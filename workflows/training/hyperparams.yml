@@ -41,3 +41,28 @@ cpu:
   eval:
     every: 1000
     episodes: 20
+
+# The cpu preset with the force-band reward variant (issue 14): R = the paper's reward + R_force, which
+# keeps the contact force in a working band (2 N normal .. 10 N total, 20 N limit; the reasoning is in
+# ForceBandSpec, workflows/envs/config.py). Its band and weights are first-principles choices, not yet
+# tuned by training experiments. A run's env_kwargs are merged over these field by field.
+cpu_force_band:
+  hyperparams:
+    net_arch: [64, 64]
+    activation: relu
+    learning_rate: 1.0e-3
+    buffer_size: 100000
+    batch_size: 256
+    gamma: 0.95
+    tau: 0.05
+    learning_starts: 500
+    train_freq: 1
+    gradient_steps: 1
+    n_sampled_goal: 4
+    goal_selection_strategy: future
+    n_quantiles: 25
+  eval:
+    every: 1000
+    episodes: 20
+  env_kwargs:
+    reward: {variant: force_band}

@@ -5,7 +5,7 @@ import { get } from "../api.js";
 import { fill, fmtDuration, fmtTime, h } from "../dom.js";
 import { Stream, streamBadge } from "../live.js";
 import { component, loadSchemas } from "../schema.js";
-import { KIND_WORDS, progressBar, progressSummary, stateBadge } from "../widgets.js";
+import { KIND_WORDS, progressBar, progressSummary, stateBadge, targetBadge } from "../widgets.js";
 
 const PAGE = 100;
 
@@ -56,7 +56,7 @@ export async function jobsPage(root, query) {
       tr,
       h("td", {}, h("a", { href: `#/jobs/${job.id}` }, job.id)),
       h("td", {}, KIND_WORDS[job.kind] || job.kind),
-      h("td", {}, stateBadge(job.state)),
+      h("td", {}, h("span", { class: "state-badges" }, stateBadge(job.state), targetBadge(job))),
       h("td", { class: "progress-cell" }, progressBar(fraction, `${job.id} progress`), h("span", {}, text)),
       h("td", {}, h("time", { datetime: job.started_at || "" }, fmtTime(job.started_at))),
       h("td", { class: "num", "data-duration": "" }, fmtDuration(job.duration_s)),

@@ -156,6 +156,7 @@ function scrapeForm(form, policies) {
       form.field("force_limit_n", P("force_limit_n"), { label: "|Fz| limit (N)" }),
       form.field("total_force_limit_n", P("total_force_limit_n"), { label: "|F| limit (N)", hint: "Empty: no limit on the total force." }),
       form.field("press_force_n", P("press_force_n"), { label: "Press force cap (N)", hint: "Normal force the controller lets the policy press with; empty: no cap." }),
+      form.field("powder_target", P("powder_target"), { label: "Powder target (fraction)", hint: "A run that recovers less still succeeds, marked \"target not met\"." }),
     ),
     section(
       "Which regions",
