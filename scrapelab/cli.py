@@ -189,6 +189,7 @@ def _scrape_params(args: argparse.Namespace) -> ScrapeParams:
             regions=args.regions,
             passes=args.passes,
             force_limit_n=args.force_limit,
+            powder_target=args.powder_target,
             region_selection=args.select,
             seed=args.seed,
         )
@@ -407,6 +408,12 @@ def build_parser() -> argparse.ArgumentParser:
     sc.add_argument("--passes", type=int, help=f"per region (default {_default(ScrapeParams, 'passes')})")
     sc.add_argument(
         "--force-limit", type=float, help=f"|Fz| limit, N (default {_default(ScrapeParams, 'force_limit_n')})"
+    )
+    sc.add_argument(
+        "--powder-target",
+        type=float,
+        help="fraction of the powder to recover; less is reported as 'target not met' "
+        f"(default {_default(ScrapeParams, 'powder_target')})",
     )
     sc.add_argument(
         "--select",

@@ -11,6 +11,7 @@ EVERY_FLAGGED_FIELD = {
     "regions": 2,
     "passes": 1,
     "force_limit_n": 30.0,
+    "powder_target": 0.5,
     "region_selection": "powder",
     "powder": {"profile": "one_side"},
     "vial": {"in_rack": False},
@@ -41,10 +42,12 @@ def test_explicit_flags_override_params_and_unset_ones_do_not(tmp_path):
         "faults": [{"region": 5, "pass": 2}],
     }
     flags = ["--regions", "2", "--passes", "1", "--force-limit", "25", "--powder", "one_side", "--policy", "scripted"]
+    flags += ["--powder-target", "0.2"]
     code = main(["scrape", "--params", json.dumps(given), *flags, "--stuck", "0:0", "--out", str(tmp_path)])
     assert code in (0, 1)
     used = params_used(tmp_path)
     assert (used["regions"], used["passes"], used["force_limit_n"], used["policy"]) == (2, 1, 25.0, "scripted")
+    assert used["powder_target"] == 0.2
     assert used["powder"]["profile"] == "one_side" and used["powder"]["bands"] == 6  # merged, not replaced
     assert [(f["region"], f["pass"]) for f in used["faults"]] == [(0, 0)]
     assert (used["seed"], used["stuck_timeout_s"]) == (7, 0.5)  # no flag given: --params stands
