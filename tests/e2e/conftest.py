@@ -12,8 +12,7 @@ import httpx
 import pytest
 
 from server.telemetry import free_port
-from tests.server.conftest import TOKENS, Api, kill_leftover_workers, make_settings
-from tests.server.test_openapi_fuzz import serving
+from tests.server.conftest import TOKENS, Api, make_settings, serving
 
 playwright_api = pytest.importorskip("playwright.sync_api")
 
@@ -57,13 +56,10 @@ def service(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Service]:
         rerun_web_port=free_port(),
         port=free_port(),
     )
-    try:
-        with serving(settings) as url, httpx.Client(base_url=url, timeout=30) as client:
-            service = Service(url, Api(client, settings))  # type: ignore[arg-type]  (httpx.Client has the same calls)
-            service.experiment_id = service.api.submit("train", SHORT_EXPERIMENT)["id"]
-            yield service
-    finally:
-        kill_leftover_workers(settings)
+    with serving(settings) as url, httpx.Client(base_url=url, timeout=30) as client:
+        service = Service(url, Api(client, settings))  # type: ignore[arg-type]  (httpx.Client has the same calls)
+        service.experiment_id = service.api.submit("train", SHORT_EXPERIMENT)["id"]
+        yield service
 
 
 def launch_chromium(playwright: Any, args: list[str]) -> Any:

@@ -21,8 +21,7 @@ from server.jobs.executor import LocalProcessExecutor
 from server.settings import Settings
 from server.telemetry import free_port
 from tests.e2e.conftest import dashboard_tab, screenshot
-from tests.server.conftest import STUCK_SCRAPE, Api, kill_leftover_workers, make_settings
-from tests.server.test_openapi_fuzz import serving
+from tests.server.conftest import STUCK_SCRAPE, Api, make_settings, serving
 
 # sh -c GATE <python> <job directory>: wait for the test to open the gate, then be the worker.
 GATE = 'while [ ! -e "$1/go" ]; do sleep 0.05; done; exec "$0" -m server.worker "$1"'
@@ -43,14 +42,11 @@ class HeldService:
 def held(tmp_path_factory: pytest.TempPathFactory) -> Iterator[HeldService]:
     settings = make_settings(tmp_path_factory.mktemp("held") / "data", max_concurrent_jobs=4, port=free_port())
     executor = LocalProcessExecutor(command=("sh", "-c", GATE, sys.executable))
-    try:
-        with serving(settings, executor) as url, httpx.Client(base_url=url, timeout=30) as client:
-            # httpx.Client has the calls of the TestClient that Api expects
-            yield HeldService(url, Api(client, settings), settings)  # type: ignore[arg-type]
-            for job_dir in settings.jobs_dir.glob("*"):  # a worker still at its gate ends at once
-                Path(job_dir / "go").touch()
-    finally:
-        kill_leftover_workers(settings)
+    with serving(settings, executor) as url, httpx.Client(base_url=url, timeout=30) as client:
+        # httpx.Client has the calls of the TestClient that Api expects
+        yield HeldService(url, Api(client, settings), settings)  # type: ignore[arg-type]
+        for job_dir in settings.jobs_dir.glob("*"):  # a worker still at its gate ends at once
+            Path(job_dir / "go").touch()
 
 
 @pytest.fixture

@@ -16,8 +16,7 @@ from playwright.sync_api import expect
 
 from server.telemetry import free_port
 from tests.e2e.conftest import dashboard_tab
-from tests.server.conftest import STUCK_SCRAPE, TOKENS, auth, kill_leftover_workers, make_settings
-from tests.server.test_openapi_fuzz import serving
+from tests.server.conftest import STUCK_SCRAPE, TOKENS, auth, make_settings, serving
 
 RUN_TIMEOUT = 90_000  # ms
 
@@ -26,11 +25,8 @@ RUN_TIMEOUT = 90_000  # ms
 def closed_url(tmp_path_factory: pytest.TempPathFactory) -> Iterator[str]:
     """A service whose reads need a token: a stream that works was signed in by the cookie."""
     settings = make_settings(tmp_path_factory.mktemp("e2e-closed") / "data", public_read=False, port=free_port())
-    try:
-        with serving(settings) as url:
-            yield url
-    finally:
-        kill_leftover_workers(settings)
+    with serving(settings) as url:
+        yield url
 
 
 @pytest.fixture

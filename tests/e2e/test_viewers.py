@@ -17,8 +17,7 @@ import pytest
 
 from server.telemetry import RERUN_VIEWER_PATH, free_port
 from tests.e2e.conftest import CHROMIUM_ARGS, SCREENSHOTS, launch_chromium
-from tests.server.conftest import SMALL_SCRAPE, STUCK_SCRAPE, Api, kill_leftover_workers, make_settings
-from tests.server.test_openapi_fuzz import serving
+from tests.server.conftest import SMALL_SCRAPE, STUCK_SCRAPE, Api, make_settings, serving
 
 Image = pytest.importorskip("PIL.Image")
 
@@ -45,11 +44,8 @@ def service(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Api]:
         rerun_web_port=free_port(),
         port=free_port(),
     )
-    try:
-        with serving(settings) as url, httpx.Client(base_url=url, timeout=30) as client:
-            yield Api(client, settings)  # type: ignore[arg-type]  (httpx.Client has the same calls)
-    finally:
-        kill_leftover_workers(settings)
+    with serving(settings) as url, httpx.Client(base_url=url, timeout=30) as client:
+        yield Api(client, settings)  # type: ignore[arg-type]  (httpx.Client has the same calls)
 
 
 @pytest.fixture(scope="module")

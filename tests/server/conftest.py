@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import os
 import signal
+import threading
 import time
 from collections.abc import Iterator
 from contextlib import contextmanager, suppress
@@ -12,9 +13,11 @@ from pathlib import Path
 from typing import Any
 
 import pytest
+import uvicorn
 from fastapi.testclient import TestClient
 
 from server.app import create_app
+from server.jobs.executor import Executor
 from server.settings import Settings
 
 TOKENS = {"admin": "ada-secret-0001", "operator": "olive-secret-001", "viewer": "vera-secret-0001"}
@@ -165,3 +168,27 @@ def kill_leftover_workers(settings: Settings) -> None:
     for worker in workers:
         with suppress(ProcessLookupError, PermissionError):
             os.killpg(int(worker.split(":")[0]), signal.SIGKILL)
+
+
+@contextmanager
+def serving(service_settings: Settings, executor: Executor | None = None) -> Iterator[str]:
+    """The service on a real uvicorn server on loopback, in a thread of this process; on the way
+    out it stops, then ends whatever its jobs left running (a failed test's workers too)."""
+    # On the settings' port: the links the service gives (viewers, recordings) name it.
+    config = uvicorn.Config(
+        create_app(service_settings, executor), host="127.0.0.1", port=service_settings.port, log_level="warning"
+    )
+    server = uvicorn.Server(config)
+    thread = threading.Thread(target=server.run, daemon=True)
+    thread.start()
+    try:
+        deadline = time.monotonic() + 30
+        while not server.started:
+            assert time.monotonic() < deadline, "the service did not start"
+            time.sleep(0.05)
+        port = server.servers[0].sockets[0].getsockname()[1]
+        yield f"http://127.0.0.1:{port}"
+    finally:
+        server.should_exit = True
+        thread.join(timeout=30)
+        kill_leftover_workers(service_settings)

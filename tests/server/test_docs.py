@@ -16,8 +16,7 @@ from playwright.sync_api import expect
 
 from server.telemetry import free_port
 from tests.e2e.conftest import CHROMIUM_ARGS, launch_chromium
-from tests.server.conftest import Api, kill_leftover_workers, make_settings
-from tests.server.test_openapi_fuzz import serving
+from tests.server.conftest import Api, make_settings, serving
 
 CONTENT_TYPES = {".js": "javascript", ".css": "text/css", ".png": "image/png"}
 # Each page, with the files its HTML loads: Swagger UI's script and stylesheet and the favicon;
@@ -77,11 +76,8 @@ def test_redoc_logo_and_oauth2_redirect_are_served(service: Api) -> None:
 @pytest.fixture(scope="module")
 def service_url(tmp_path_factory: pytest.TempPathFactory) -> Iterator[str]:
     settings = make_settings(tmp_path_factory.mktemp("docs") / "data", port=free_port())
-    try:
-        with serving(settings) as url:
-            yield url
-    finally:
-        kill_leftover_workers(settings)
+    with serving(settings) as url:
+        yield url
 
 
 @pytest.fixture(scope="module")

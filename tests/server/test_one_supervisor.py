@@ -28,12 +28,12 @@ from tests.server.conftest import (
     kill_leftover_workers,
     make_settings,
     running_service,
+    serving,
     test_database_url,
     wait_group_gone,
     worker_pid,
 )
 from tests.server.processes import ServiceProcess
-from tests.server.test_openapi_fuzz import serving
 
 TERMINAL = {"succeeded", "failed", "aborted"}
 ONE_PASS = {"policy": "scripted", "regions": 1, "passes": 1}
@@ -298,11 +298,8 @@ def served(tmp_path: Path) -> Iterator[tuple[str, Api]]:
     from server.telemetry import free_port
 
     settings = make_settings(tmp_path / "data", port=free_port())
-    try:
-        with serving(settings) as url, httpx.Client(base_url=url, timeout=30) as client:
-            yield url, Api(client, settings)  # type: ignore[arg-type]
-    finally:
-        kill_leftover_workers(settings)
+    with serving(settings) as url, httpx.Client(base_url=url, timeout=30) as client:
+        yield url, Api(client, settings)  # type: ignore[arg-type]
 
 
 def _at_once(url: str, job_id: str, actions: list[str]) -> list[httpx.Response]:

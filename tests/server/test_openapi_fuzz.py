@@ -7,23 +7,15 @@ a real uvicorn server on loopback.
 
 from __future__ import annotations
 
-import threading
-import time
-from collections.abc import Iterator
-from contextlib import contextmanager
 from pathlib import Path
 
 import pytest
 import schemathesis
-import uvicorn
 from hypothesis import HealthCheck, given, settings
 from schemathesis.checks import not_a_server_error, response_schema_conformance, status_code_conformance
 
-from server.app import create_app
-from server.jobs.executor import Executor
-from server.settings import Settings
 from server.telemetry import free_port
-from tests.server.conftest import auth, kill_leftover_workers, make_settings
+from tests.server.conftest import auth, make_settings, serving
 
 CHECKS = [not_a_server_error, status_code_conformance, response_schema_conformance]
 
@@ -31,43 +23,18 @@ CHECKS = [not_a_server_error, status_code_conformance, response_schema_conforman
 def test_no_request_makes_the_service_fail(tmp_path: Path) -> None:
     # One slot: fuzzed submissions queue up instead of starting dozens of workers.
     service_settings = make_settings(tmp_path / "data", max_concurrent_jobs=1, port=free_port())
-    try:
-        with serving(service_settings) as base_url:
-            schema = schemathesis.openapi.from_url(f"{base_url}/openapi.json")
-            operations = [result.ok() for result in schema.get_all_operations()]
-            fuzzed = [op for op in operations if not op.path.endswith("/stream")]  # endless by design
-            assert len(fuzzed) >= 10, [op.path for op in operations]
-            for operation in fuzzed:
-                for headers in ({}, auth("operator")):
-                    try:
-                        _fuzz(operation, headers)
-                    except Exception as err:
-                        token = "with" if headers else "without"
-                        pytest.fail(f"{operation.method.upper()} {operation.path} ({token} token): {err}")
-    finally:
-        kill_leftover_workers(service_settings)  # fuzzed submissions may still run
-
-
-@contextmanager
-def serving(service_settings: Settings, executor: Executor | None = None) -> Iterator[str]:
-    """The service on a real uvicorn server on loopback, in a thread of this process."""
-    # On the settings' port: the links the service gives (viewers, recordings) name it.
-    config = uvicorn.Config(
-        create_app(service_settings, executor), host="127.0.0.1", port=service_settings.port, log_level="warning"
-    )
-    server = uvicorn.Server(config)
-    thread = threading.Thread(target=server.run, daemon=True)
-    thread.start()
-    deadline = time.monotonic() + 30
-    while not server.started:
-        assert time.monotonic() < deadline, "the service did not start"
-        time.sleep(0.05)
-    port = server.servers[0].sockets[0].getsockname()[1]
-    try:
-        yield f"http://127.0.0.1:{port}"
-    finally:
-        server.should_exit = True
-        thread.join(timeout=30)
+    with serving(service_settings) as base_url:  # fuzzed submissions may still run: it ends them
+        schema = schemathesis.openapi.from_url(f"{base_url}/openapi.json")
+        operations = [result.ok() for result in schema.get_all_operations()]
+        fuzzed = [op for op in operations if not op.path.endswith("/stream")]  # endless by design
+        assert len(fuzzed) >= 10, [op.path for op in operations]
+        for operation in fuzzed:
+            for headers in ({}, auth("operator")):
+                try:
+                    _fuzz(operation, headers)
+                except Exception as err:
+                    token = "with" if headers else "without"
+                    pytest.fail(f"{operation.method.upper()} {operation.path} ({token} token): {err}")
 
 
 def _fuzz(operation: schemathesis.APIOperation, headers: dict[str, str]) -> None:

@@ -14,8 +14,16 @@ import pytest
 from uvicorn.logging import AccessFormatter
 
 from server.telemetry import free_port
-from tests.server.conftest import SMALL_SCRAPE, TOKENS, Api, auth, kill_leftover_workers, make_settings, running_service
-from tests.server.test_openapi_fuzz import serving
+from tests.server.conftest import (
+    SMALL_SCRAPE,
+    TOKENS,
+    Api,
+    auth,
+    kill_leftover_workers,
+    make_settings,
+    running_service,
+    serving,
+)
 
 COOKIE = "scrapelab_session"
 
