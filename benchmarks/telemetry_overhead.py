@@ -41,7 +41,7 @@ from server.telemetry import free_port
 from workflows.protocols import fan_out
 from workflows.scraping.params import ScrapeParams
 from workflows.scraping.runner import run_scrape
-from workflows.telemetry import recorder_for_scrape, view_for_scrape
+from workflows.telemetry import RerunRecorder, ViserView
 from workflows.telemetry.job import run_telemetry
 from workflows.telemetry.scene import ScrapeScene
 from workflows.telemetry.subprocess_host import RECORDER, VIEW, SubprocessConsumer
@@ -99,8 +99,9 @@ def run_on(params: ScrapeParams, out: Path, grpc_url: str, hosting: str) -> dict
         recorder = SubprocessConsumer(RECORDER, out / "recording.rrd", scene=scene, grpc_url=grpc_url)
         view = SubprocessConsumer(VIEW, scene, port=free_port())
     else:
-        recorder = recorder_for_scrape(params, out / "recording.rrd", grpc_url=grpc_url)
-        view = view_for_scrape(params, port=free_port())
+        scene = ScrapeScene.for_run(params)
+        recorder = RerunRecorder(out / "recording.rrd", scene=scene, grpc_url=grpc_url)
+        view = ViserView(scene, port=free_port())
     setup = time.perf_counter() - start
     summary = run_scrape(params, telemetry=fan_out([recorder.sink, view.sink]))
     start = time.perf_counter()

@@ -15,24 +15,17 @@ import os
 import sys
 from pathlib import Path
 
-from server.jobs import channel
-from workflows.messages import NewerSchemaVersion, TelemetryMessage
-from workflows.scraping.params import ScrapeParams
-from workflows.telemetry.messages import load_messages
+from server.replay import recorded_run
+from workflows.messages import TelemetryMessage
 from workflows.telemetry.rerun_recording import RerunRecorder
-from workflows.telemetry.scene import ScrapeScene
 
 
 def rebuild(run_dir: Path, path: Path) -> int:
     """Write ``path`` from the run's messages; how many telemetry frames it holds."""
-    job = channel.read_job_file(run_dir)
-    if job["kind"] != "scrape":
-        raise ValueError(f"{run_dir}: a {job['kind']} job, not a scraping run")
-    messages = load_messages(run_dir / channel.MESSAGES)
+    job, scene, messages = recorded_run(run_dir)
     frames = sum(isinstance(msg, TelemetryMessage) for msg in messages)
     if frames == 0:
         return 0
-    scene = ScrapeScene.for_run(ScrapeParams.model_validate(job["params"]))
     partial = path.with_name(f".{path.name}.rebuild-{os.getpid()}")
     recorder = RerunRecorder(partial, scene=scene, recording_id=str(job["id"]), name=str(job["id"]))
     try:
@@ -51,7 +44,7 @@ def main(argv: list[str]) -> int:
     args = parser.parse_args(argv)
     try:
         frames = rebuild(args.run_dir, args.run_dir / "recording.rrd")
-    except (OSError, ValueError, NewerSchemaVersion) as err:
+    except (OSError, ValueError) as err:  # NewerSchemaVersion among them
         print(f"cannot rebuild the recording of {args.run_dir}: {err}", file=sys.stderr)
         return 2
     print(f"{frames} telemetry frames")

@@ -14,27 +14,37 @@ import signal
 import sys
 import threading
 from pathlib import Path
+from typing import Any
 
 from server.jobs import channel
-from workflows.messages import NewerSchemaVersion
+from workflows.messages import Message
 from workflows.scraping.params import ScrapeParams
 from workflows.telemetry.messages import load_messages
 from workflows.telemetry.scene import ScrapeScene
-from workflows.telemetry.viser_view import ViserReplay
+
+
+def recorded_run(run_dir: Path) -> tuple[dict[str, Any], ScrapeScene, list[Message]]:
+    """A finished scraping run's job record, what its views draw and its messages; raises
+    ValueError (NewerSchemaVersion too) or OSError saying what is wrong."""
+    job = channel.read_job_file(run_dir)
+    if job["kind"] != "scrape":
+        raise ValueError(f"{run_dir}: a {job['kind']} job, not a scraping run")
+    scene = ScrapeScene.for_run(ScrapeParams.model_validate(job["params"]))
+    return job, scene, load_messages(run_dir / channel.MESSAGES)
 
 
 def main(argv: list[str]) -> int:
+    from workflows.telemetry.viser_view import ViserReplay  # viser: only for a replay (recording_rebuild needs none)
+
     parser = argparse.ArgumentParser(prog="python -m server.replay", description=__doc__)
     parser.add_argument("run_dir", type=Path)
     parser.add_argument("--host", default="127.0.0.1")
     parser.add_argument("--port", type=int, required=True)
     parser.add_argument("--until-stdin-closes", action="store_true", help="stop when standard input ends")
     args = parser.parse_args(argv)
-    job = channel.read_job_file(args.run_dir)
-    scene = ScrapeScene.for_run(ScrapeParams.model_validate(job["params"]))
     try:
-        messages = load_messages(args.run_dir / "messages.jsonl")
-    except NewerSchemaVersion as err:
+        _, scene, messages = recorded_run(args.run_dir)
+    except (OSError, ValueError) as err:  # NewerSchemaVersion among them
         print(f"cannot replay {args.run_dir}: {err}", file=sys.stderr)
         return 2
     replay = ViserReplay(messages, scene, host=args.host, port=args.port)

@@ -27,7 +27,7 @@ from __future__ import annotations
 
 import time
 from enum import StrEnum
-from typing import Annotated, Any, Literal
+from typing import Annotated, Any, Literal, get_args
 
 from pydantic import BaseModel, ConfigDict, Field, TypeAdapter, ValidationError
 
@@ -75,34 +75,26 @@ class EventKind(StrEnum):
     unreadable_message = "unreadable_message"
 
 
+# Every other kind is information.
+_WARNINGS = {
+    EventKind.force_limit,
+    EventKind.total_force_limit,
+    EventKind.fault_injected,
+    EventKind.reset,
+    EventKind.abort,
+    EventKind.retreat_skipped,
+    EventKind.bad_command,
+    EventKind.powder_target_missed,
+    EventKind.signal,
+    EventKind.abort_requested,
+    EventKind.reset_requested,
+    EventKind.recording,
+    EventKind.unreadable_message,
+}
+_ERRORS = {EventKind.stuck, EventKind.vial_toppled, EventKind.reset_failed}
 SEVERITY: dict[EventKind, Severity] = {
-    EventKind.tool_taken: Severity.info,
-    EventKind.tool_returned: Severity.info,
-    EventKind.vial_rotated: Severity.info,
-    EventKind.region_skipped: Severity.info,
-    EventKind.force_limit: Severity.warning,
-    EventKind.total_force_limit: Severity.warning,
-    EventKind.stuck: Severity.error,
-    EventKind.vial_toppled: Severity.error,
-    EventKind.fault_injected: Severity.warning,
-    EventKind.reset: Severity.warning,
-    EventKind.abort: Severity.warning,
-    EventKind.retreat_skipped: Severity.warning,
-    EventKind.command_ignored: Severity.info,
-    EventKind.bad_command: Severity.warning,
-    EventKind.powder_target_missed: Severity.warning,
-    EventKind.episode_end: Severity.info,
-    EventKind.submitted: Severity.info,
-    EventKind.state: Severity.info,
-    EventKind.worker_started: Severity.info,
-    EventKind.worker_exited: Severity.info,
-    EventKind.reattached: Severity.info,
-    EventKind.signal: Severity.warning,
-    EventKind.abort_requested: Severity.warning,
-    EventKind.reset_requested: Severity.warning,
-    EventKind.reset_failed: Severity.error,
-    EventKind.recording: Severity.warning,
-    EventKind.unreadable_message: Severity.warning,
+    kind: Severity.error if kind in _ERRORS else Severity.warning if kind in _WARNINGS else Severity.info
+    for kind in EventKind
 }
 
 
@@ -211,14 +203,7 @@ Message = Annotated[
     Field(discriminator="type"),
 ]
 MESSAGE_TYPES: dict[str, type[_Message]] = {
-    "state": StateMessage,
-    "event": EventMessage,
-    "progress": ProgressMessage,
-    "telemetry": TelemetryMessage,
-    "powder": PowderMessage,
-    "metrics": MetricsMessage,
-    "heartbeat": HeartbeatMessage,
-    "result": ResultMessage,
+    kind.model_fields["type"].default: kind for kind in get_args(get_args(Message)[0])
 }
 
 

@@ -1,14 +1,8 @@
 """The README's main command: a scripted scraping episode that prints its result."""
 
 import json
-import subprocess
-import sys
 
-
-def run_cli(*args: str) -> subprocess.CompletedProcess[str]:
-    return subprocess.run(
-        [sys.executable, "-m", "scrapelab.cli", *args], capture_output=True, text=True, timeout=120, check=False
-    )
+from tests.cli.conftest import run_cli
 
 
 def test_demo_prints_one_json_result_per_episode():

@@ -2,10 +2,10 @@
 
 import json
 import subprocess
-import sys
 
 from rerun.chunk import RrdReader
 
+from tests.cli.conftest import run_cli
 from tests.telemetry.conftest import RERUN_BINARY, rerun_env, temporal_rows
 from workflows.telemetry import rerun_layout as paths
 
@@ -13,14 +13,7 @@ from workflows.telemetry import rerun_layout as paths
 def test_a_terminal_run_leaves_a_recording_that_rerun_reads(tmp_path):
     out = tmp_path / "run"
     flags = ["--policy", "scripted", "--regions", "2", "--passes", "1", "--force-limit", "25", "--out", str(out)]
-    done = subprocess.run(
-        [sys.executable, "-m", "scrapelab.cli", "scrape", *flags],
-        capture_output=True,
-        text=True,
-        timeout=180,
-        check=False,
-        stdin=subprocess.DEVNULL,
-    )
+    done = run_cli("scrape", *flags)
     assert done.returncode == 0, done.stderr
     recording = out / "recording.rrd"
     assert str(recording) in done.stdout  # the person is told where it is
@@ -49,14 +42,7 @@ def state_log(recording) -> list[str]:
 
 def test_a_terminal_evaluation_with_out_leaves_its_result_and_its_episodes_recording(tmp_path):
     out = tmp_path / "evaluation"
-    done = subprocess.run(
-        [sys.executable, "-m", "scrapelab.cli", "evaluate", "--model", "default", "--episodes", "2", "--out", str(out)],
-        capture_output=True,
-        text=True,
-        timeout=300,
-        check=False,
-        stdin=subprocess.DEVNULL,
-    )
+    done = run_cli("evaluate", "--model", "default", "--episodes", "2", "--out", str(out), timeout=300)
     assert done.returncode == 0, done.stderr
     printed = json.loads(done.stdout.strip().splitlines()[-1])
     result = json.loads((out / "result.json").read_text())

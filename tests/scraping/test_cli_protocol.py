@@ -4,6 +4,7 @@ import json
 import subprocess
 import sys
 
+from tests.cli.conftest import run_cli
 from workflows.messages import SCHEMA_VERSION, parse_message
 
 
@@ -57,37 +58,11 @@ def test_a_supervisor_process_resets_a_stuck_run_over_the_protocol(tmp_path):
 
 
 def test_scrape_command_for_people_reports_the_result(tmp_path):
-    done = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "scrapelab.cli",
-            "scrape",
-            "--policy",
-            "scripted",
-            "--regions",
-            "2",
-            "--passes",
-            "1",
-            "--out",
-            str(tmp_path),
-        ],
-        capture_output=True,
-        text=True,
-        timeout=120,
-        check=False,
-        stdin=subprocess.DEVNULL,
-    )
+    done = run_cli("scrape", "--policy", "scripted", "--regions", "2", "--passes", "1", "--out", str(tmp_path))
     assert done.returncode == 0, done.stderr
     assert "region 1 of 2" in done.stdout and "succeeded" in done.stdout and "powder recovered" in done.stdout
 
 
 def test_scrape_command_refuses_bad_parameters_with_exit_code_2(tmp_path):
-    done = subprocess.run(
-        [sys.executable, "-m", "scrapelab.cli", "scrape", "--regions", "2", "--stuck", "7:0", "--out", str(tmp_path)],
-        capture_output=True,
-        text=True,
-        timeout=120,
-        check=False,
-    )
+    done = run_cli("scrape", "--regions", "2", "--stuck", "7:0", "--out", str(tmp_path))
     assert done.returncode == 2 and "outside the run" in done.stderr and "Traceback" not in done.stderr

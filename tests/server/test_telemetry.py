@@ -37,7 +37,7 @@ from tests.server.conftest import (
 )
 from tests.telemetry.conftest import record_and_kill, rerun_env, static_entities, temporal_rows, tiny_params
 from workflows.scraping.runner import run_scrape
-from workflows.telemetry import recorder_for_scrape
+from workflows.telemetry import RerunRecorder, ScrapeScene
 from workflows.telemetry import rerun_layout as paths
 
 
@@ -170,7 +170,7 @@ def test_a_complete_absent_or_unreadable_recording_is_left_as_it_is(tmp_path: Pa
     run_dir.mkdir()
     assert finalize_recording(run_dir) is None  # no recording at all (a job that failed at once)
 
-    recorder = recorder_for_scrape(tiny_params(), run_dir / RECORDING)
+    recorder = RerunRecorder(run_dir / RECORDING, scene=ScrapeScene.for_run(tiny_params()))
     run_scrape(tiny_params(), telemetry=recorder.sink)
     recorder.close()
     complete = (run_dir / RECORDING).read_bytes()

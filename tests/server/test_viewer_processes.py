@@ -225,23 +225,21 @@ def test_a_port_held_by_another_program_is_named_and_the_viewer_not_started(tmp_
     assert off.status["rerun"] == "off"
 
 
-def test_a_process_recorded_the_moment_it_is_started_is_recognised_by_its_record(tmp_path: Path) -> None:
-    """``Popen`` returns a moment before the child's command line is set; recorded then, the pid
-    file named an empty command, and a next start left that process running (seen in CI)."""
+def test_a_process_recorded_before_its_command_line_is_set_is_recognised_by_its_record(tmp_path: Path) -> None:
+    """``Popen`` returns a moment before the kernel sets the child's new command line (it reads
+    empty meanwhile: 1 in 300 starts here); a pid file written then named the wrong command, and
+    the next start left that replay running (seen in CI). Made certain here: the child runs
+    another command for a while before it becomes the recorded one."""
     records = ProcessRecords(tmp_path / "processes")
     records.open()
+    command = [sys.executable, "-c", "import time; time.sleep(30)"]
+    child = subprocess.Popen(["sh", "-c", 'sleep 0.3; exec "$@"', "sh", *command], start_new_session=True)
     try:
-        for attempt in range(100):
-            command = [sys.executable, "-c", "import time; time.sleep(30)", str(attempt)]
-            child = subprocess.Popen(command, start_new_session=True)
-            try:
-                records.record("replay", child.pid, command)
-                (path,) = (tmp_path / "processes").glob("replay.*.json")
-                recorded = Identity(**json.loads(path.read_text())["process"])
-                assert recorded.cmdline == command and recorded.recognised(), f"attempt {attempt}: {recorded}"
-            finally:
-                child.kill()
-                child.wait()
-                records.forget("replay")
+        records.record("replay", child.pid, command)
+        (path,) = (tmp_path / "processes").glob("replay.*.json")
+        recorded = Identity(**json.loads(path.read_text())["process"])
+        assert recorded.cmdline == command and recorded.recognised(), recorded
     finally:
+        child.kill()
+        child.wait()
         records.close()

@@ -30,10 +30,10 @@ if TYPE_CHECKING:
     from workflows.telemetry.evaluation_feed import EvaluationFeed
     from workflows.telemetry.job import RunTelemetry, run_telemetry
     from workflows.telemetry.messages import load_messages
-    from workflows.telemetry.rerun_recording import RerunRecorder, recorder_for_scrape
+    from workflows.telemetry.rerun_recording import RerunRecorder
     from workflows.telemetry.scene import ScrapeScene
     from workflows.telemetry.subprocess_host import SubprocessConsumer
-    from workflows.telemetry.viser_view import ViserReplay, ViserView, replay_for_scrape, view_for_scrape
+    from workflows.telemetry.viser_view import ViserReplay, ViserView
 
 _WHERE = {
     "BackgroundConsumer": "consumer",
@@ -43,13 +43,10 @@ _WHERE = {
     "run_telemetry": "job",
     "load_messages": "messages",
     "RerunRecorder": "rerun_recording",
-    "recorder_for_scrape": "rerun_recording",
     "ScrapeScene": "scene",
     "SubprocessConsumer": "subprocess_host",
     "ViserReplay": "viser_view",
     "ViserView": "viser_view",
-    "replay_for_scrape": "viser_view",
-    "view_for_scrape": "viser_view",
 }
 
 __all__ = [
@@ -63,10 +60,7 @@ __all__ = [
     "ViserView",
     "feed",
     "load_messages",
-    "recorder_for_scrape",
-    "replay_for_scrape",
     "run_telemetry",
-    "view_for_scrape",
 ]
 
 

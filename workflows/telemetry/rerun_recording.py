@@ -51,7 +51,6 @@ from workflows.telemetry.scene import (
     GLASS_RGBA,
     ROBOT_BASE,
     ScrapeScene,
-    ScrapeSetup,
     VialTracker,
     powder_colours,
 )
@@ -363,15 +362,3 @@ def _result_text(msg: ResultMessage) -> str:
 def _vertex_colours(cells: Any) -> np.ndarray:
     """Each cell's colour on its quad's four vertices."""
     return np.repeat(powder_colours(cells), 4, axis=0)
-
-
-def recorder_for_scrape(
-    run: ScrapeSetup,
-    path: str | Path | None,
-    *,
-    grpc_url: str | None = None,
-    name: str | None = None,
-    **options: Any,
-) -> RerunRecorder:
-    """A recorder for a scraping run with these parameters (its scraper's URDF, vial, powder, force limit)."""
-    return RerunRecorder(path, scene=ScrapeScene.for_run(run), grpc_url=grpc_url, name=name, **options)

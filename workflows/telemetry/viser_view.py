@@ -15,13 +15,13 @@ import sys
 import threading
 import time
 from collections.abc import Sequence
-from typing import Any, TextIO
+from typing import TextIO
 
 import viser
 
 from workflows.messages import Message
 from workflows.telemetry.consumer import BackgroundConsumer
-from workflows.telemetry.scene import ScrapeScene, ScrapeSetup
+from workflows.telemetry.scene import ScrapeScene
 from workflows.telemetry.trajectory import LiveState, Trajectory
 from workflows.telemetry.viser_scene import ViserScene
 
@@ -162,13 +162,3 @@ class ViserReplay(_Served):
         self._stop.set()
         self._player.join(timeout=2.0)
         _stop(self.server)
-
-
-def view_for_scrape(run: ScrapeSetup, **options: Any) -> ViserView:
-    """A live view of a scraping run with these parameters (its scraper, vial and powder)."""
-    return ViserView(ScrapeScene.for_run(run), **options)
-
-
-def replay_for_scrape(run: ScrapeSetup, messages: Sequence[Message], **options: Any) -> ViserReplay:
-    """A replay of a scraping run with these parameters from its recorded messages."""
-    return ViserReplay(messages, ScrapeScene.for_run(run), **options)
