@@ -12,10 +12,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 import yaml
+from pydantic import ValidationError
 from sb3_contrib import TQC
+from stable_baselines3.common.save_util import load_from_zip_file
 
 from workflows.envs.config import START_INSIDE_TOP, START_OUTSIDE
 from workflows.files import read_jsonl
+from workflows.training.config import CurriculumStage
 from workflows.training.envs import make_env
 from workflows.training.evaluation import evaluate
 from workflows.training.policy import load_policy
@@ -209,3 +212,29 @@ def test_sigkill_during_a_save_still_leaves_a_loadable_model(tmp_path):
         process.wait()
         model = TQC.load(target, env=env, device="cpu")
         assert model.policy is not None
+
+
+def test_a_stage_can_decay_its_learning_rate_to_settle(tmp_path, tiny_config):
+    # Experiment II's steadying: the final stage starts at the run's rate and decays linearly to
+    # learning_rate_end by the end of its budget; the rate in use is in every evaluation record.
+    stages = [
+        {"name": "top", "start": START_INSIDE_TOP.model_dump(), "max_steps": 150},
+        {"name": "outside", "start": START_OUTSIDE.model_dump(), "max_steps": 300, "learning_rate_end": 1e-5},
+    ]
+    train(tiny_config(curriculum=stages), tmp_path)
+    rates = [
+        (r["stage"], r["steps"], r["learning_rate"])
+        for r in read_jsonl(tmp_path / "metrics.jsonl")
+        if r["type"] == "eval"
+    ]
+    assert [(stage, steps) for stage, steps, _ in rates] == [("top", 150), ("outside", 300), ("outside", 450)]
+    assert rates[0][2] == pytest.approx(1e-3)  # the first stage keeps the run's rate
+    assert rates[1][2] == pytest.approx(1e-3 + (1e-5 - 1e-3) * 150 / 300)  # half-way through the stage
+    assert rates[2][2] == pytest.approx(1e-5)
+    _, params, _ = load_from_zip_file(tmp_path / "model_latest.zip", device="cpu")
+    assert params["actor.optimizer"]["param_groups"][0]["lr"] == pytest.approx(1e-5)  # the last update's
+
+
+def test_a_stage_learning_rate_end_is_validated():
+    with pytest.raises(ValidationError, match="learning_rate_end"):
+        CurriculumStage(name="s", start=START_OUTSIDE, max_steps=10, learning_rate_end=2.0)

@@ -58,6 +58,18 @@ class Hyperparams(_Model):
     n_sampled_goal: Annotated[int, Field(ge=0, le=16)] = 4
     goal_selection_strategy: Literal["future", "final", "episode"] = "future"
     ent_coef: Annotated[str, Field(max_length=32)] | float = "auto"
+    target_entropy: (
+        Annotated[
+            float,
+            Field(
+                ge=-100.0,
+                le=0.0,
+                description="Entropy the automatic ent_coef aims at; 'auto' is -(action dimensions). Lower: less "
+                "exploration noise (finer force control).",
+            ),
+        ]
+        | Literal["auto"]
+    ) = "auto"
     # TQC only
     n_quantiles: Annotated[int, Field(ge=1, le=100)] = 25
     top_quantiles_to_drop_per_net: Annotated[int, Field(ge=0, le=100)] = 2
@@ -83,6 +95,19 @@ class CurriculumStage(_Model):
     max_steps: Annotated[int, Field(ge=1, le=MAX_STEPS, description="Step budget of the stage.")]
     promote_at: Annotated[
         float | None, Field(ge=0.0, le=1.0, description="Evaluation success that ends the stage early.")
+    ] = None
+    learning_rate: Annotated[
+        float | None,
+        Field(gt=0.0, le=1.0, description="The stage's learning rate at its start (default: the run's)."),
+    ] = None
+    learning_rate_end: Annotated[
+        float | None,
+        Field(
+            gt=0.0,
+            le=1.0,
+            description="Decay the learning rate linearly to this by the end of the stage's budget (a final "
+            "stage that settles instead of forgetting what it learnt).",
+        ),
     ] = None
 
 

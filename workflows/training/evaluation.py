@@ -44,6 +44,8 @@ class EpisodeObserver(Protocol):
     def on_episode_end(self, env: gym.Env, result: dict[str, Any]) -> None: ...
 
 
+FORCE_LIMIT_N = 20.0  # the paper's, a scraping run's default force_limit_n
+
 ObserveEvaluation = Callable[[dict[str, Any], int], AbstractContextManager[EpisodeObserver]]
 """Opens what watches a run's evaluation episodes, given the environment's ``env_kwargs`` (its
 vial, scraper and powder: the scene to show) and the episodes per evaluation; closed (a recording
@@ -56,6 +58,8 @@ class EvalResult:
     mean_return: float
     mean_length: float
     episodes: int
+    peak_force_n: float = 0.0  # the highest |F| of any episode, N
+    over_limit: float = 0.0  # fraction of episodes whose peak |F| was above 20 N (the run's limit)
     per_episode: list[dict[str, Any]] = field(default_factory=list)
 
     def as_dict(self, with_episodes: bool = False) -> dict[str, Any]:
@@ -75,6 +79,7 @@ def evaluate(
         if observer is not None:
             observer.on_reset(env, episode, seed + episode)
         total, length, done = 0.0, 0, False
+        peak_force = peak_tilt = 0.0
         info: dict[str, Any] = {}
         while not done:
             action, _ = policy.predict(obs, deterministic=True)
@@ -82,6 +87,9 @@ def evaluate(
             total += float(reward)
             length += 1
             done = terminated or truncated
+            if "force" in info:
+                peak_force = max(peak_force, float(np.linalg.norm(info["force"])))
+            peak_tilt = max(peak_tilt, float(info.get("vial_tilt", 0.0)))
             if observer is not None:
                 observer.on_step(env, float(reward), info)
         per_episode.append(
@@ -91,6 +99,8 @@ def evaluate(
                 "return": total,
                 "length": length,
                 "powder_removed": 1.0 - float(info.get("powder_remaining", 1.0)),
+                "peak_force_n": round(peak_force, 3),  # |F| of the true contact force, N
+                "peak_tilt_deg": round(float(np.degrees(peak_tilt)), 3),
             }
         )
         if observer is not None:
@@ -100,6 +110,8 @@ def evaluate(
         mean_return=float(np.mean([e["return"] for e in per_episode])),
         mean_length=float(np.mean([e["length"] for e in per_episode])),
         episodes=episodes,
+        peak_force_n=max(e["peak_force_n"] for e in per_episode),
+        over_limit=float(np.mean([e["peak_force_n"] > FORCE_LIMIT_N for e in per_episode])),
         per_episode=per_episode,
     )
 

@@ -15,6 +15,7 @@ import json
 import logging
 import time
 from contextlib import AbstractContextManager
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -39,6 +40,29 @@ ALGORITHMS: dict[Algo, type[TQC] | type[SAC]] = {Algo.tqc: TQC, Algo.sac: SAC}
 ACTIVATIONS = {"relu": torch.nn.ReLU, "tanh": torch.nn.Tanh, "elu": torch.nn.ELU}
 
 
+@dataclass(frozen=True)
+class StageLearningRate:
+    """A stage's learning rate as stable-baselines3 asks for it (``lr_schedule(progress_remaining)``),
+    constant, or linear from ``start`` to ``end`` over the stage's steps.
+
+    SB3 measures progress over one ``learn()`` call continued from ``num_timesteps``
+    (``1 - num_timesteps / last_step``), so the step is recovered from it. A plain class, not a
+    closure: SB3 pickles the schedule with the model.
+    """
+
+    start: float
+    end: float | None
+    first_step: int
+    last_step: int
+
+    def __call__(self, progress_remaining: float) -> float:
+        if self.end is None or self.last_step <= self.first_step:
+            return self.start
+        step = (1.0 - progress_remaining) * self.last_step
+        done = min(max((step - self.first_step) / (self.last_step - self.first_step), 0.0), 1.0)
+        return self.start + (self.end - self.start) * done
+
+
 def build_model(config: TrainConfig, env: GoalScaling, tensorboard_dir: Path | None) -> BaseAlgorithm:
     hp = config.hyperparams
     policy_kwargs: dict[str, Any] = {"net_arch": list(hp.net_arch), "activation_fn": ACTIVATIONS[hp.activation]}
@@ -58,6 +82,7 @@ def build_model(config: TrainConfig, env: GoalScaling, tensorboard_dir: Path | N
         train_freq=hp.train_freq,
         gradient_steps=hp.gradient_steps,
         ent_coef=hp.ent_coef,
+        target_entropy=hp.target_entropy,
         replay_buffer_class=HerReplayBuffer,
         replay_buffer_kwargs={
             "n_sampled_goal": hp.n_sampled_goal,
@@ -139,6 +164,7 @@ class TrainingRun:
             "steps": int(model.num_timesteps),
             "wall_s": round(time.monotonic() - self._started, 2),
             "stage": self.current_stage.name,
+            "learning_rate": float(model.lr_schedule(1.0 - model.num_timesteps / model._total_timesteps)),
             **result.as_dict(),
         }
         append_jsonl(self.metrics_path, record)
@@ -191,6 +217,12 @@ class TrainingRun:
             self.best_success = -1.0
             budget = stage.max_steps + carried
             began = model.num_timesteps
+            model.lr_schedule = StageLearningRate(
+                stage.learning_rate or config.hyperparams.learning_rate,
+                stage.learning_rate_end,
+                first_step=began,
+                last_step=began + budget,
+            )
             model.learn(
                 total_timesteps=budget,
                 reset_num_timesteps=False,
