@@ -431,12 +431,56 @@ def build_parser() -> argparse.ArgumentParser:
     sc.add_argument("--out", required=True)
     sc.set_defaults(func=_scrape)
 
+    rig = sub.add_parser(
+        "franka-sim",
+        help="run a franky-sim scraping rig (simulated Franka, vial, scraper, powder) for the Franka driver",
+    )
+    rig.add_argument("--host", default="127.0.0.1", help="loopback address for libfranka's ports (default 127.0.0.1)")
+    rig.add_argument("--side-port", type=int, default=21337, help="the rig's side channel port (default 21337)")
+    rig.add_argument("--vial", help="the vial as a JSON object (VialSpec fields)")
+    rig.add_argument("--scraper", help="the scraper as a JSON object (ScraperSpec fields)")
+    rig.add_argument("--powder", choices=[p.value for p in PowderProfile], help="powder profile (default full)")
+    rig.add_argument("--free-vial", action="store_true", help="vial free on the bench instead of in its rack")
+    rig.add_argument("--realtime", type=float, default=1.0, help="speed cap, x real time (0: as fast as it can)")
+    rig.set_defaults(func=_franka_sim)
+
     srv = sub.add_parser("serve", help="start the supervision service (REST API, dashboard, job runner)")
     srv.add_argument("--host", help="address to listen on (default 127.0.0.1; beyond loopback needs tokens)")
     srv.add_argument("--port", type=int, help="port (default 8000)")
     srv.add_argument("--data-dir", help="database and job files (default ./data, or SCRAPELAB_DATA_DIR)")
     srv.set_defaults(func=_serve)
     return parser
+
+
+def _franka_sim(args: argparse.Namespace) -> int:
+    """Serve a simulated Franka scraping cell until SIGTERM; one JSON line on stdout when it listens.
+
+    Fault controls (jam/unjam the scraper) and the powder map go over the rig's side channel
+    (workflows/robots/franka/channel.py): simulation only; a real cell has none and its runs report
+    the powder as not measured.
+    """
+    try:
+        from workflows.robots.franka.rig import RigSpec, ScrapingRig
+    except ImportError as err:
+        raise ValueError(f"the Franka simulator cannot be loaded ({err}): pip install -e '.[franka]'") from None
+
+    vial = json.loads(args.vial) if args.vial else {}
+    if args.free_vial:
+        vial["in_rack"] = False
+    spec = RigSpec(
+        host=args.host,
+        side_port=args.side_port,
+        vial=vial,
+        scraper=json.loads(args.scraper) if args.scraper else {},
+        powder=PowderSpec(profile=PowderProfile(args.powder)) if args.powder else PowderSpec(),
+        realtime=args.realtime,
+    )
+    rig = ScrapingRig(spec)
+    rig.on_ready = lambda: print(
+        json.dumps({"ready": True, "host": spec.host, "side_channel": f"{spec.host}:{spec.side_port}"}), flush=True
+    )
+    rig.run()
+    return 0
 
 
 def main(argv: Sequence[str] | None = None) -> int:

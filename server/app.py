@@ -27,6 +27,7 @@ from server.jobs.lock import describe_self, store_lock
 from server.jobs.states import IllegalTransition
 from server.jobs.supervisor import JobNotFound, StoreUnavailable, Supervisor
 from server.models import Job
+from server.robots import RobotProbe
 from server.schemas import JobPublic
 from server.settings import Settings
 from server.telemetry import LiveViewers, finalize_recording
@@ -88,6 +89,7 @@ def create_app(settings: Settings | None = None, executor: Executor | None = Non
     )
     app.state.settings = settings
     app.state.browser_sessions = BrowserSessions(settings.session_ttl_s)
+    app.state.robot_probe = RobotProbe()
     # 413 over 1 MiB (no submission can bloat the store); added first, so its 413 gets the headers too.
     app.add_middleware(BodySizeLimit)
     app.add_middleware(SecurityHeaders, viewer_host=LiveViewers(settings).public_host)

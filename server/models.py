@@ -62,6 +62,13 @@ class Job(Base):
     # An operator's reset of a stuck scraper, from its acceptance until the run reports it resumed.
     reset_requested_at: Mapped[datetime | None] = mapped_column(UTCDateTime(), nullable=True)
     reset_requested_by: Mapped[str | None] = mapped_column(String(128), nullable=True)
+    # A scraping job's robot, pinned at submission (a restart or a new configuration cannot move it):
+    # name, kind, address, port and the digest of its configuration, never the configuration itself.
+    robot_entry: Mapped[dict[str, Any] | None] = mapped_column(JSON, nullable=True)
+    # The robot this job holds while it runs, one job at a time (RobotLease); None: the simulation or no robot.
+    robot: Mapped[str | None] = mapped_column(String(64), nullable=True, index=True)
+    # Why a queued job has not started, when it is not only a free slot (its robot is busy).
+    queue_reason: Mapped[str | None] = mapped_column(Text, nullable=True)
     # Every UPDATE of a job is a compare-and-set on this counter (SQLAlchemy raises StaleDataError
     # when another writer changed the row first): a claim, a transition or an operator's action has
     # exactly one winner, whichever service or request thread tries it.
@@ -80,3 +87,21 @@ class JobEvent(Base):
     message: Mapped[str] = mapped_column(Text, default="")
     by: Mapped[str | None] = mapped_column(String(128), nullable=True)
     data: Mapped[dict[str, Any]] = mapped_column(JSON, default=dict)
+
+
+class RobotLease(Base):
+    """Which job holds a robot: set when the job is claimed, cleared when its worker's exit is recorded.
+
+    Claimed and released by compare-and-set on ``version`` in the job's own transaction, so of two
+    supervisors that start two jobs for one robot at the same moment, one commits and the other's
+    claim of the job is rolled back with it.
+    """
+
+    __tablename__ = "robot_leases"
+
+    name: Mapped[str] = mapped_column(String(64), primary_key=True)
+    job_id: Mapped[str | None] = mapped_column(String(32), nullable=True)
+    since: Mapped[datetime | None] = mapped_column(UTCDateTime(), nullable=True)
+    version: Mapped[int] = mapped_column(Integer, nullable=False, default=0, server_default="0")
+
+    __mapper_args__ = {"version_id_col": version}  # noqa: RUF012  (SQLAlchemy's declarative form)

@@ -50,6 +50,21 @@ class JobViewers(BaseModel):
     viser: str | None = Field(description="The 3D view of a scraping run: live while it runs, then a replay.")
 
 
+class JobRobot(BaseModel):
+    """The robot a scraping job runs on, as it was when the job was submitted."""
+
+    name: str = Field(description="'sim' (the built-in simulation) or a configured robot's name.")
+    kind: Literal["sim", "franka"]
+    address: str | None = Field(description="Host of the robot's control box; null for the simulation.")
+    port: int | None = Field(description="Its libfranka command port; null for the simulation.")
+
+    @classmethod
+    def of(cls, job: Job) -> JobRobot | None:
+        if job.robot_entry is None:  # a scraping job from before robots were configurable ran on the simulation
+            return cls(name="sim", kind="sim", address=None, port=None) if job.kind == "scrape" else None
+        return cls.model_validate({key: job.robot_entry.get(key) for key in ("name", "kind", "address", "port")})
+
+
 class JobPublic(BaseModel):
     id: str
     kind: str
@@ -69,6 +84,12 @@ class JobPublic(BaseModel):
         default=None, description="Who asked to reset the stuck scraper, until the run has resumed."
     )
     heartbeat_at: datetime | None
+    robot: JobRobot | None = Field(default=None, description="A scraping job's robot; null for other jobs.")
+    queue_reason: str | None = Field(
+        default=None,
+        description="Why a queued job has not started beyond waiting for a free slot, e.g. "
+        "'waiting for robot panda-1: busy with job <id>'; null otherwise.",
+    )
     links: JobLinks
     viewers: JobViewers
 
@@ -96,6 +117,8 @@ class JobPublic(BaseModel):
             abort_requested_by=job.abort_requested_by,
             reset_requested_by=job.reset_requested_by,
             heartbeat_at=job.heartbeat_at,
+            robot=JobRobot.of(job),
+            queue_reason=job.queue_reason if job.state == "queued" else None,
             viewers=JobViewers.model_validate(
                 viewers.links(job) if viewers is not None else {"recording": None, "rerun": None, "viser": None}
             ),
@@ -154,6 +177,30 @@ class Health(BaseModel):
     supervisor_holder: str | None = Field(default=None, description="For a standby: who supervises the store.")
     rerun_viewer: Literal["up", "down", "off"] = Field(description="The live Rerun viewer this service runs.")
     problems: list[str] = Field(default_factory=list, description="What is wrong, in words, with what to do.")
+
+
+class PolicyPublic(BaseModel):
+    """A shipped policy a scraping or evaluation job may name (``params.policy``)."""
+
+    name: str = Field(description="What params.policy names; 'default' names the one marked default.")
+    description: str = Field(description="What the policy learnt, and how it behaves.")
+    default: bool = Field(description="Whether 'default' names this one.")
+
+
+class RobotPublic(BaseModel):
+    """A robot scraping jobs may name (``params.robot``), and what it is doing now."""
+
+    name: str = Field(description="What a scraping job's params.robot names.")
+    kind: Literal["sim", "franka"] = Field(description="sim: the built-in simulation, one per job; franka: an arm.")
+    address: str | None = Field(description="Host of the robot's control box; null for the simulation.")
+    port: int | None = Field(description="The port its reachability is probed on (libfranka's 1337 by default).")
+    state: Literal["idle", "busy", "unreachable"] = Field(
+        description="busy: a job holds it (job_id); unreachable: no TCP connection to its port within 0.5 s "
+        "(reason); the simulation is always idle, as it runs any number of jobs at once."
+    )
+    job_id: str | None = Field(default=None, description="The job that holds a busy robot.")
+    queued: int = Field(default=0, description="Jobs waiting for this robot (0 for the simulation: it never waits).")
+    reason: str | None = Field(default=None, description="Why an unreachable robot is taken to be so.")
 
 
 class Me(BaseModel):

@@ -12,6 +12,7 @@ from pydantic import Field, model_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
 from server.auth import Token, parse_tokens
+from server.robots import RobotRegistry, load_robots
 
 LOOPBACK_NAMES = frozenset({"localhost", "127.0.0.1", "::1"})
 
@@ -53,6 +54,10 @@ class Settings(BaseSettings):
     viser_view: bool = Field(default=True, description="Give each scraping run a live viser 3D view.")
     public_host: str | None = Field(default=None, description="The host name in viewer links (default: host).")
     worker_nice: Annotated[int, Field(ge=0, le=19, description="Workers' niceness: requests before jobs.")] = 10
+    robots: str = Field(
+        default="",
+        description="The robots scraping jobs may name besides 'sim': inline JSON, or a YAML or JSON file's path.",
+    )
     session_ttl_s: Annotated[
         float, Field(gt=0, le=7 * 86_400, description="How long a browser's sign-in (the read-only cookie) lasts.")
     ] = 12 * 3600.0
@@ -65,6 +70,7 @@ class Settings(BaseSettings):
                 "(e.g. 'operator:<secret>,viewer:<secret>') or SCRAPELAB_API_TOKENS_FILE, or listen on 127.0.0.1"
             )
         self.tokens  # noqa: B018  (parse now: a malformed token list fails at start-up, not on a request)
+        self.robot_registry  # noqa: B018  (and a robot the service cannot drive safely, too)
         return self
 
     @property
@@ -90,6 +96,11 @@ class Settings(BaseSettings):
                 raise ValueError(f"cannot read SCRAPELAB_API_TOKENS_FILE {self.api_tokens_file}: {reason}") from err
             tokens += parse_tokens(text, f"SCRAPELAB_API_TOKENS_FILE ({self.api_tokens_file})")
         return tokens
+
+    @cached_property
+    def robot_registry(self) -> RobotRegistry:
+        """The built-in simulation and the robots of ``SCRAPELAB_ROBOTS``, validated."""
+        return load_robots(self.robots)
 
     @cached_property
     def tokens(self) -> list[Token]:

@@ -80,7 +80,9 @@ def main(argv: list[str]) -> int:
     commands = CommandQueue()
     channel.CommandFileReader(run_dir, commands).start()
     try:
-        outcome = RUNNERS[job["kind"]](run_dir, job["params"], sink, commands, report)
+        # A scraping job's robot as the service resolved it at submission (job.json), never re-read.
+        robot = {"robot": job["robot"]} if job.get("robot") is not None else {}
+        outcome = RUNNERS[job["kind"]](run_dir, job["params"], sink, commands, report, **robot)
     except Stopped as stop:
         outcome = {"state": "aborted", "reason": f"stopped by {stop}", "result": None}
     except Exception as err:  # the job failed: record why, for the service and the operator

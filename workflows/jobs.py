@@ -13,7 +13,7 @@ import contextlib
 import os
 import signal
 import threading
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Mapping
 from pathlib import Path
 from types import FrameType
 from typing import TYPE_CHECKING, Any
@@ -34,8 +34,15 @@ Report = Callable[[dict[str, Any]], None]
 
 
 def run_scrape_job(
-    run_dir: Path, params: dict[str, Any], sink: Sink, commands: CommandQueue, report: Report
+    run_dir: Path,
+    params: dict[str, Any],
+    sink: Sink,
+    commands: CommandQueue,
+    report: Report,
+    robot: Mapping[str, Any] | None = None,
 ) -> dict[str, Any]:
+    """``robot``: the robot the service resolved for the job (name, kind, address, port, config);
+    None in a terminal: the simulation."""
     from workflows.scraping.params import ScrapeParams
     from workflows.scraping.runner import run_scrape
     from workflows.telemetry.job import run_telemetry
@@ -57,7 +64,9 @@ def run_scrape_job(
     try:
         scene = ScrapeScene.for_run(scrape)
         with run_telemetry(scene, run_dir, name=f"scrape {run_dir.name}", recording_id=run_dir.name) as telemetry:
-            summary = run_scrape(scrape, run_dir=run_dir, sink=recording_sink, commands=commands, telemetry=telemetry)
+            summary = run_scrape(
+                scrape, run_dir=run_dir, sink=recording_sink, commands=commands, telemetry=telemetry, robot_entry=robot
+            )
             compact = {k: v for k, v in summary.items() if k not in ("per_pass", "events", "params")}
             outcome = {"state": summary["state"], "reason": summary["reason"], "result": compact}
             telemetry(ResultMessage(state=summary["state"], reason=summary["reason"], summary=compact))

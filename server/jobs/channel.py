@@ -2,7 +2,8 @@
 
 They outlive both processes, which is what lets a restarted service re-attach to a running job:
 
-- ``job.json``       the job, as the worker runs it (written by the service before launch)
+- ``job.json``       the job, as the worker runs it (written by the service before launch): id, kind,
+  params and, for a scraping job, its robot
 - ``messages.jsonl`` worker -> service: the run's messages (workflows/messages.py: state, event,
   progress, telemetry, metrics, result), one JSON object a line
 - ``commands.jsonl`` service -> worker: its commands (``{"v": 2, "cmd": "abort" | "reset", "by": ...}``),
@@ -48,12 +49,21 @@ INTERNAL_FILES = frozenset({JOB_FILE, COMMANDS, HEARTBEAT, EXIT, WORKER_ID})
 logger = logging.getLogger("scrapelab.channel")
 
 
-def write_job_file(run_dir: Path, job_id: str, kind: str, params: dict[str, Any]) -> None:
-    """Write ``job.json`` whole, or raise OSError (a full disk: ENOSPC) leaving no directory it made."""
+def write_job_file(
+    run_dir: Path, job_id: str, kind: str, params: dict[str, Any], robot: dict[str, Any] | None = None
+) -> None:
+    """Write ``job.json`` whole, or raise OSError (a full disk: ENOSPC) leaving no directory it made.
+
+    ``robot``: a scraping job's robot as its worker drives it (name, kind, address, port, config).
+    The file is internal (never served): a robot's configuration may hold secrets.
+    """
     made = not run_dir.exists()
+    job: dict[str, Any] = {"id": job_id, "kind": kind, "params": params}
+    if robot is not None:
+        job["robot"] = robot
     try:
         run_dir.mkdir(parents=True, exist_ok=True)
-        atomic_write_json(run_dir / JOB_FILE, {"id": job_id, "kind": kind, "params": params})
+        atomic_write_json(run_dir / JOB_FILE, job)
     except OSError:
         if made:
             shutil.rmtree(run_dir, ignore_errors=True)

@@ -1,7 +1,8 @@
 """What each job kind takes, validated by the workflows' own pydantic models (bounds included).
 
-Policies are named, never given as paths: ``default`` (the shipped TQC policy), ``scripted``
-(scraping only) or ``job:<id>``, the ``policy.zip`` of a finished training job. A path would let a
+Policies are named, never given as paths: ``default`` or another shipped policy's name
+(``workflows/policies``, listed by ``GET /api/policies``), ``scripted`` (scraping only) or
+``job:<id>``, the ``policy.zip`` of a finished training job. A path would let a
 client make a worker unpickle any file on the machine.
 """
 
@@ -14,6 +15,7 @@ from typing import Any
 
 from pydantic import BaseModel
 
+from workflows.policies import policy_choices
 from workflows.scraping.params import ScrapeParams
 from workflows.training.config import TrainParams
 from workflows.training.evaluation import EvaluateParams
@@ -55,7 +57,7 @@ def validate_params(kind: JobKind, raw: dict[str, Any], lookup: PolicyLookup) ->
 
 
 def _resolve_policy(value: str, lookup: PolicyLookup, scripted_ok: bool) -> str:
-    named = ("default", "scripted") if scripted_ok else ("default",)
+    named = (*policy_choices(), "scripted") if scripted_ok else tuple(policy_choices())
     if value in named:
         return value
     if value.startswith("job:"):

@@ -20,8 +20,17 @@ def new_job_id() -> str:
 
 
 def create_job(
-    session: Session, kind: str, params: dict[str, Any], submitted_by: str, jobs_dir: Path, job_id: str | None = None
+    session: Session,
+    kind: str,
+    params: dict[str, Any],
+    submitted_by: str,
+    jobs_dir: Path,
+    job_id: str | None = None,
+    robot: str | None = None,
+    robot_entry: dict[str, Any] | None = None,
 ) -> Job:
+    """A queued job; ``robot`` names the robot it holds while it runs (None: none, or the simulation),
+    ``robot_entry`` the robot it runs on, pinned (name, kind, address, port, digest)."""
     job_id = job_id or new_job_id()
     job = Job(
         id=job_id,
@@ -35,6 +44,8 @@ def create_job(
         abort_stage=0,
         messages_offset=0,
         updated_at=time.time(),
+        robot=robot,
+        robot_entry=robot_entry,
     )
     session.add(job)
     session.flush()

@@ -14,6 +14,9 @@ Three rules keep it from losing a job or starting one twice:
 - **One active supervisor per store** (server/jobs/lock.py), and every change of a job row is a
   compare-and-set (``Job.version``): of two writers, one wins and the other re-reads. A service
   that cannot take the lock stands by, serving the API, and takes over when the lock comes free.
+- **One job per robot** (server/jobs/leases.py): a job for a robot is claimed together with the
+  robot's lease, a compare-and-set too, and holds it until its worker's exit is recorded; until
+  then the next job for that robot stays queued and says what it waits for.
 
 Requests from the API (abort, reset) are records in the store and commands through the job's
 transport (transport.py: today the files of its directory), never calls into this thread's memory,
@@ -37,17 +40,18 @@ from pathlib import Path
 from typing import Any
 
 from sqlalchemy import select
-from sqlalchemy.exc import SQLAlchemyError
+from sqlalchemy.exc import IntegrityError, SQLAlchemyError
 from sqlalchemy.orm import Session, sessionmaker
 from sqlalchemy.orm.exc import StaleDataError
 
+from server.jobs import leases
 from server.jobs.broadcast import ALL_JOBS, Broadcaster
 from server.jobs.executor import Executor, ExitStatus, WorkerHandle
 from server.jobs.lock import StoreLock
 from server.jobs.states import ACTIVE, TERMINAL, IllegalTransition, JobState
 from server.jobs.store import add_event, transition
 from server.jobs.transport import Transport
-from server.models import Job, utcnow
+from server.models import Job, RobotLease, utcnow
 from server.settings import Settings
 from workflows.messages import (
     Command,
@@ -75,6 +79,7 @@ LOCK_CHECK_S = 1.0
 MAX_BACKOFF_S = 5.0
 ERROR_LOG_PERIOD_S = 60.0
 OPERATOR_TRIES = 8
+MAX_WAITING_REASONS = 500  # queued robot jobs whose waiting reason is kept current, oldest first
 
 
 class JobNotFound(KeyError):
@@ -292,6 +297,7 @@ class Supervisor:
                 active = session.scalars(select(Job.id).where(Job.state.in_([s.value for s in ACTIVE]))).all()
             for job_id in active:
                 self._guarded(job_id, self._reattach)
+            self._check_leases()
 
     def tick(self) -> bool:
         """One round over every job; False when the store refused a write (the next round retries)."""
@@ -368,6 +374,7 @@ class Supervisor:
                 return
             drained = self._drain(session, job, final=True)
             self._finish(session, job, ExitStatus(code=None, known=False), link.read_exit(), restart=True)
+            self._release_robot(session, job)
             session.commit()
         self._check_recording(job)
         self._forget(job_id)
@@ -398,6 +405,7 @@ class Supervisor:
                 job.exit_code = status.code
                 if handle.worker_id:
                     add_event(session, job, "worker_exited", f"worker {handle.worker_id} exited: {status.describe()}")
+                self._release_robot(session, job)
             elif ended or record is not None:
                 self._stop_lingering(session, job, handle)
             changed = job.updated_at != before
@@ -409,20 +417,103 @@ class Supervisor:
         self._publish(job if changed else None, drained.messages, job_id)
 
     def _launch_queued(self) -> bool:
-        free = self.settings.max_concurrent_jobs - len(self._handles)
-        if free <= 0 or self._stopping.is_set():
+        if self._stopping.is_set():
             return True
+        free = self.settings.max_concurrent_jobs - len(self._handles)
         try:
             with self.sessions() as session:
-                query = select(Job.id).where(Job.state == JobState.queued.value).order_by(Job.created_at, Job.id)
-                queued = list(session.scalars(query.limit(free)).all())
+                held = leases.holders(session)
+                oldest_first = (Job.created_at, Job.id)
+                waiting = session.execute(
+                    select(Job.id, Job.robot, Job.queue_reason)
+                    .where(Job.state == JobState.queued.value, Job.robot.is_not(None))
+                    .order_by(*oldest_first)
+                    .limit(MAX_WAITING_REASONS)
+                ).all()
+                queued: list[str] = []
+                if free > 0:  # a job whose robot is busy takes no slot: the next ones start
+                    query = select(Job.id).where(Job.state == JobState.queued.value)
+                    if held:
+                        query = query.where(Job.robot.is_(None) | Job.robot.not_in(list(held)))
+                    queued = list(session.scalars(query.order_by(*oldest_first).limit(free)).all())
         except SQLAlchemyError as err:
             self._note_store_error(err)
             return False
         ok = True
+        for job_id, robot, reason in waiting:
+            if job_id not in queued and reason != leases.waiting_reason(robot or "", held.get(robot or "")):
+                ok = self._guarded(job_id, self._note_waiting) and ok
         for job_id in queued:
             ok = self._guarded(job_id, self._launch) and ok
+        for job_id in set(held.values()) - set(self._handles):  # held by a job this process does not follow
+            ok = self._guarded(job_id, self._check_lease) and ok
         return ok
+
+    def _note_waiting(self, job_id: str) -> None:
+        """A queued job's reason, kept current: which robot it waits for and which job holds it."""
+        with self._session() as session:
+            job = session.get(Job, job_id)
+            if job is None or job.state != JobState.queued.value or job.robot is None:
+                return
+            lease = session.get(RobotLease, job.robot)
+            reason = leases.waiting_reason(job.robot, lease.job_id if lease is not None else None)
+            if reason == job.queue_reason:
+                return
+            job.queue_reason = reason
+            job.updated_at = time.time()
+            if reason is not None:
+                add_event(session, job, "waiting", reason)
+            session.commit()
+        self._publish(job, [])
+
+    def _release_robot(self, session: Session, job: Job) -> None:
+        """The job's worker is gone: its robot is free for the next job, in the same commit."""
+        if leases.release(session, job):
+            add_event(session, job, "robot_released", f"robot {job.robot} is free for the next job")
+
+    def _check_lease(self, job_id: str) -> None:
+        """A robot held by a job this process does not follow: an ended job whose worker outlived an
+        earlier life of the service is followed until it exits; one whose worker is gone lets go.
+        An active job is left to whoever claimed it (another supervisor's claim, a moment ago)."""
+        with self._session() as session:
+            job = session.get(Job, job_id)
+            if job is not None and (JobState(job.state) not in TERMINAL or job.id in self._handles):
+                return
+            if job is None:  # a lease whose job has vanished from the store holds nothing
+                for lease in session.scalars(select(RobotLease).where(RobotLease.job_id == job_id)).all():
+                    lease.job_id = lease.since = None
+                session.commit()
+                return
+            worker_id = job.worker_id or self._link(job).read_worker_id()
+            handle = self.executor.attach(worker_id, Path(job.run_dir)) if worker_id else None
+            if handle is not None:
+                self._handles[job.id] = handle  # _follow releases the robot when it exits
+                return
+            self._release_robot(session, job)
+            session.commit()
+        self._publish(job, [])
+
+    def _check_leases(self) -> None:
+        with self.sessions() as session:
+            held = leases.holders(session)
+        for job_id in set(held.values()) - set(self._handles):
+            self._guarded(job_id, self._check_lease)
+
+    def _robot_changed(self, job: Job) -> str | None:
+        """Why a queued job may not start on its robot: the robot is no longer configured, or not as
+        it was when the job was submitted (another address, another configuration)."""
+        pinned = job.robot_entry or {}
+        robot = self.settings.robot_registry.get(job.robot or "")
+        if robot is None:
+            return (
+                f"robot {job.robot} is no longer configured (SCRAPELAB_ROBOTS): submit the job again "
+                "for a configured robot (GET /api/robots)"
+            )
+        if robot.digest() != pinned.get("digest"):
+            was, now = f"{pinned.get('address')}:{pinned.get('port')}", f"{robot.address}:{robot.port}"
+            change = f"its address is now {now}, not {was}" if was != now else "its configuration changed"
+            return f"robot {job.robot} is not as it was when this job was submitted ({change}): submit it again"
+        return None
 
     def _launch(self, job_id: str) -> None:
         threads = max(1, (os.cpu_count() or 1) // self.settings.max_concurrent_jobs)
@@ -435,9 +526,29 @@ class Supervisor:
             job = session.get(Job, job_id)
             if job is None or job.state != JobState.queued.value:
                 return
+            if job.robot is not None:
+                changed = self._robot_changed(job)
+                if changed is not None:
+                    transition(session, job, JobState.failed, changed)
+                    session.commit()
+                    self._publish(job, [])
+                    return
+                holder = leases.claim(session, job)
+                if holder is not None:  # taken since this round looked: it waits, and says so
+                    session.rollback()
+                    self._note_waiting(job_id)
+                    return
+            job.queue_reason = None
             env.update(self.worker_env(job) if self.worker_env else {})
             transition(session, job, JobState.running, f"claimed by {self.me}: starting its worker")
-            session.commit()  # the claim: a compare-and-set, so no other writer starts this job too
+            try:
+                # The claim: a compare-and-set on the job (and its robot's lease), so no other writer
+                # starts this job too, nor another job on the same robot.
+                session.commit()
+            except IntegrityError:  # two first claims of a robot's lease: the other one won
+                session.rollback()
+                logger.debug("job %s: its robot %s was claimed by another writer first", job_id, job.robot)
+                return
             try:
                 handle = self.executor.launch(job.id, Path(job.run_dir), env)
             except Exception as err:  # claimed but not started: it must end, not stay "running"

@@ -11,6 +11,7 @@ from playwright.sync_api import expect
 
 from tests.e2e.conftest import Service, screenshot, sign_in_as
 from tests.server.conftest import SMALL_SCRAPE, STUCK_SCRAPE, TOKENS
+from workflows.policies import DEFAULT_POLICY_NAME, SHIPPED_POLICIES
 
 RUN_TIMEOUT = 90_000  # ms: a worker starts (imports pybullet, torch) and runs a 2-region scrape
 
@@ -199,6 +200,11 @@ def test_an_evaluation_from_the_form(page: Any, service: Service) -> None:
     sign_in_as(page, "operator")
     page.goto("/#/new/evaluate")
     expect(page.get_by_label("Policy")).to_have_value("default")
+    # Every shipped policy by name (the older ones stay, for comparison), the default's named.
+    options = page.get_by_label("Policy").locator("option")
+    names = [option.get_attribute("value") for option in options.all()]
+    assert names[: len(SHIPPED_POLICIES) + 1] == ["default", *SHIPPED_POLICIES]
+    expect(options.first).to_have_text(re.compile(rf"^default · {DEFAULT_POLICY_NAME}: "))
     page.get_by_label("Episodes").fill("2")
     screenshot(page, "submit-evaluate")
     page.get_by_test_id("submit").click()

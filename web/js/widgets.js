@@ -50,7 +50,7 @@ export function progressSummary(job) {
   if (job.kind === "evaluate" && job.result && Number.isFinite(job.result.success_rate)) {
     return { text: `success ${fmtPercent(job.result.success_rate, 0)} over ${job.result.episodes} episodes`, fraction: 1 };
   }
-  return { text: job.state === "queued" ? "waiting for a free slot" : TERMINAL.has(job.state) ? "" : "starting…", fraction: job.state === "succeeded" ? 1 : null };
+  return { text: job.state === "queued" ? job.queue_reason || "waiting for a free slot" : TERMINAL.has(job.state) ? "" : "starting…", fraction: job.state === "succeeded" ? 1 : null };
 }
 
 function scrapeFraction(p, job) {
@@ -166,7 +166,7 @@ export function startingWatch(job, onChange) {
   let heard = Object.keys(job.progress || {}).length > 0; // a record with progress: the run has spoken
   let current = job;
   let shown = null;
-  const text = () => (heard || TERMINAL.has(current.state) ? "" : current.state === "queued" ? "Queued: waiting for a free slot…" : STARTING_TEXT);
+  const text = () => (heard || TERMINAL.has(current.state) ? "" : current.state === "queued" ? queuedText(current) : STARTING_TEXT);
   const show = () => {
     const next = text();
     if (next !== shown) onChange((shown = next));
@@ -187,6 +187,20 @@ export function startingWatch(job, onChange) {
     },
   };
 }
+
+/** Why a queued job waits: for its robot (the service says which job holds it), else for a slot. */
+export function queuedText(job) {
+  return job.queue_reason ? `Queued: ${job.queue_reason}.` : "Queued: waiting for a free slot…";
+}
+
+/** "panda-1 (Franka at 10.0.0.2:1337)", "the simulation": where a scraping job runs; "" for other jobs. */
+export function robotText(robot) {
+  if (!robot) return "";
+  if (robot.kind === "sim") return "the simulation";
+  return `${robot.name} (${ROBOT_KINDS[robot.kind] || robot.kind} at ${robot.address}:${robot.port})`;
+}
+
+export const ROBOT_KINDS = { sim: "simulation", franka: "Franka" };
 
 /** A notice for the top of a panel, shown while `startingWatch` says something. */
 export function startingNotice() {
@@ -300,6 +314,8 @@ export function jobHeader(job, streamStatusEl) {
     fill(
       meta,
       `Submitted by ${next.submitted_by} at ${fmtTime(next.created_at)}`,
+      next.robot ? h("span", { "data-testid": "job-robot" }, ` · on ${robotText(next.robot)}`) : "",
+      next.state === "queued" && next.queue_reason ? h("span", { class: "queue-reason", "data-testid": "queue-reason" }, ` · ${next.queue_reason}`) : "",
       next.started_at ? ` · started ${fmtTime(next.started_at)}` : "",
       next.finished_at ? ` · ended ${fmtTime(next.finished_at)}` : "",
       next.exit_reason ? h("span", { class: "exit-reason" }, ` · ${next.exit_reason}`) : "",

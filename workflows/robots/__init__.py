@@ -10,7 +10,13 @@ from __future__ import annotations
 from typing import TYPE_CHECKING, Any
 
 from workflows.robots.faults import JammableRobot, StuckAt, StuckScraperFaults
-from workflows.robots.interface import Feedback, ScrapingRobot, ScrapingRobotWrapper
+from workflows.robots.interface import (
+    Feedback,
+    RobotFault,
+    RobotUnreachable,
+    ScrapingRobot,
+    ScrapingRobotWrapper,
+)
 
 if TYPE_CHECKING:
     from workflows.robots.simulated import SimulatedScrapingRobot
@@ -18,6 +24,8 @@ if TYPE_CHECKING:
 __all__ = [
     "Feedback",
     "JammableRobot",
+    "RobotFault",
+    "RobotUnreachable",
     "ScrapingRobot",
     "ScrapingRobotWrapper",
     "SimulatedScrapingRobot",

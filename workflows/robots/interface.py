@@ -6,6 +6,8 @@ A scraping run only talks to a :class:`ScrapingRobot`. The simulated Panda imple
 a vial turntable) implements the same methods. Nothing here names a simulator.
 
 All positions are metres in the robot's world frame, forces newtons on the tool, times seconds.
+A robot raises :class:`RobotFault` when the arm stopped itself (the run asks for an operator) and
+:class:`RobotUnreachable` when it no longer answers (the run fails), never a silent continue.
 """
 
 from __future__ import annotations
@@ -29,6 +31,15 @@ class Feedback:
     powder_removed: float
     joint_angles: np.ndarray
     vial_tilt: float
+
+
+class RobotFault(RuntimeError):
+    """The arm stopped itself (a reflex, a control error) or cannot do what it was told: a person must
+    look at it. A run asks for attention with this message as its reason, then takes reset or abort."""
+
+
+class RobotUnreachable(RuntimeError):
+    """The robot no longer answers (connection lost, controller off): the run fails, saying so."""
 
 
 class ScrapingRobot(Protocol):
@@ -80,7 +91,8 @@ class ScrapingRobot(Protocol):
         ...
 
     def powder_map(self) -> np.ndarray:
-        """Powder left per cell (sectors x bands), as fractions of a full coat."""
+        """Powder left per cell (sectors x bands), as fractions of a full coat; NaN where the robot
+        cannot measure it (a real cell has no sensor for it): the run then reports it unmeasured."""
         ...
 
     def initial_powder(self) -> np.ndarray:

@@ -40,6 +40,15 @@ class ScrapeParams(BaseModel):
     policy: Annotated[
         str, Field(min_length=1, max_length=4096, description="'default' (shipped), 'scripted', or a policy path.")
     ] = "default"
+    robot: Annotated[
+        str,
+        Field(
+            min_length=1,
+            max_length=64,
+            description="'sim' (the built-in simulation) or the name of a robot the service has configured "
+            "(GET /api/robots).",
+        ),
+    ] = "sim"
     vial: VialSpec = VialSpec()
     scraper: ScraperSpec = ScraperSpec()
     powder: PowderSpec = PowderSpec()

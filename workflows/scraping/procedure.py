@@ -9,6 +9,12 @@ redo the interrupted pass) or ``abort``. A toppled vial fails the run. A run tha
 selected region succeeds; when it recovered less powder than ``powder_target`` its reason says so,
 how much and why (passes cut by a force limit, passes short of the bottom), and it says so in an
 event, so that a partial success never reads as a plain one.
+
+A robot that stops itself (:class:`~workflows.robots.interface.RobotFault`: a reflex, a control
+error) puts the run in ``needs_attention`` with the fault as its reason, as a stuck scraper does; one
+that no longer answers (:class:`~workflows.robots.interface.RobotUnreachable`) fails it, saying
+"robot unreachable". A robot that cannot measure the powder (a NaN map: a real cell) scrapes every
+selected region and its summary says "powder not measured" instead of a figure.
 """
 
 from __future__ import annotations
@@ -34,7 +40,7 @@ from workflows.messages import (
     TelemetryMessage,
 )
 from workflows.protocols import CommandQueue, CommandSource, Policy, Sink, null_sink
-from workflows.robots.interface import Feedback, ScrapingRobot
+from workflows.robots.interface import Feedback, RobotFault, RobotUnreachable, ScrapingRobot
 from workflows.scraping.params import RegionSelection, ScrapeParams
 
 PASS_STEPS = 50
@@ -186,7 +192,7 @@ class ScrapingRun:
                 pass_index=self.pass_index,
                 regions=self.params.regions,
                 passes=self.params.passes,
-                powder_recovered=self.powder_recovered(),
+                powder_recovered=self.powder_recovered() if self.powder_measured() else None,
             )
         )
 
@@ -215,6 +221,10 @@ class ScrapingRun:
         initial = float(self.robot.initial_powder().sum())
         return 1.0 - float(self.robot.powder_map().sum()) / initial if initial > 0 else 0.0
 
+    def powder_measured(self) -> bool:
+        """Whether the robot measures the powder on the wall (a real cell does not: its map is NaN)."""
+        return bool(np.isfinite(self.robot.initial_powder()).all())
+
     def target_met(self) -> bool:
         """Whether the run recovered ``powder_target``, judged on the figure its summary shows."""
         return round(self.powder_recovered(), 6) >= self.params.powder_target
@@ -223,6 +233,23 @@ class ScrapingRun:
     def run(self) -> dict[str, Any]:
         self._started = time.monotonic()
         self._set_state(RunState.starting)
+        try:
+            outcome = self._scrape_regions()
+        except (RobotFault, RobotUnreachable) as err:
+            # Outside a pass (taking or returning the tool, turning the vial): nothing to redo, so stop.
+            outcome = _Outcome("failed", _robot_reason(err))
+            if isinstance(err, RobotFault):
+                self._event(EventKind.stuck, outcome.reason)
+        if outcome.end == "aborted":
+            final, reason = RunState.aborted, outcome.reason
+        elif outcome.end == "failed":
+            final, reason = RunState.failed, outcome.reason
+        else:
+            final, reason = RunState.succeeded, self._scraped_reason()
+        self._set_state(final, reason)
+        return self.summary()
+
+    def _scrape_regions(self) -> _Outcome:
         outcome = _Outcome()
         for region in self._regions():
             self.region, self.pass_index = region, 0
@@ -251,14 +278,7 @@ class ScrapingRun:
             self._set_state(RunState.returning_tool)
             self.robot.return_tool()
             self._event(EventKind.tool_returned, "scraper back in its holder")
-        if outcome.end == "aborted":
-            final, reason = RunState.aborted, outcome.reason
-        elif outcome.end == "failed":
-            final, reason = RunState.failed, outcome.reason
-        else:
-            final, reason = RunState.succeeded, self._scraped_reason()
-        self._set_state(final, reason)
-        return self.summary()
+        return outcome
 
     def _regions(self) -> list[int]:
         return list(self.params.only_regions) if self.params.only_regions else list(range(self.params.regions))
@@ -282,14 +302,23 @@ class ScrapingRun:
 
     def _clean(self, region: int) -> bool:
         """Powder-only selection: the region's wall holds (almost) nothing, by the powder map."""
-        if self.params.region_selection is not RegionSelection.powder:
-            return False
+        if self.params.region_selection is not RegionSelection.powder or not self.powder_measured():
+            return False  # without a powder reading, every region is scraped
         sectors = self.region_sectors(region)
         initial = float(self.robot.initial_powder()[sectors].sum())
         left = float(self.robot.powder_map()[sectors].sum())
         return initial == 0.0 or left <= self.params.powder_threshold * initial
 
     def _pass(self, region: int, pass_index: int, resumed: bool) -> _Outcome:
+        """One pass and its retreat; a robot fault during it asks an operator, as a stuck scraper does."""
+        try:
+            return self._scrape_pass(region, pass_index, resumed)
+        except RobotUnreachable as err:  # the failed state's reason says so (messages have no event for it)
+            return _Outcome("failed", _robot_reason(err))
+        except RobotFault as err:
+            return self._needs_attention(None, _robot_reason(err))
+
+    def _scrape_pass(self, region: int, pass_index: int, resumed: bool) -> _Outcome:
         params = self.params
         seed = params.seed * 100_003 + region * 1_000 + pass_index
         fb = self.robot.start_pass(seed, region, pass_index)
@@ -345,7 +374,8 @@ class ScrapingRun:
         outcome = self._retreat()
         if outcome.end != "reset":
             self.record.passes.append(result)
-        self.sink(PowderMessage(cells=np.round(self.robot.powder_map(), 4).tolist()))
+        if self.powder_measured():
+            self.sink(PowderMessage(cells=np.round(self.robot.powder_map(), 4).tolist()))
         return outcome
 
     def _retreat(self) -> _Outcome:
@@ -378,15 +408,25 @@ class ScrapingRun:
         self.robot.hold()
         return _Outcome("failed", reason)
 
-    def _needs_attention(self, fb: Feedback) -> _Outcome:
-        self.robot.hold()
-        reason = (
-            f"the scraper is stuck in the vial (region {self.region + 1} of {self.params.regions}, pass "
-            f"{self.pass_index + 1} of {self.params.passes}): the retreat did not "
-            f"move it for {self.params.stuck_timeout_s:.1f} s (force {float(np.linalg.norm(fb.force)):.0f} N). "
-            "Free the scraper by hand, then send reset (or abort)."
-        )
-        self._event(EventKind.stuck, reason, force_n=round(float(np.linalg.norm(fb.force)), 2))
+    def _needs_attention(self, fb: Feedback | None, fault: str = "") -> _Outcome:
+        """Hold still and wait for an operator: the scraper is stuck (``fb``, the last feedback) or the
+        robot reported ``fault``; reset re-homes and redoes the pass, abort ends the run."""
+        if fb is not None:
+            self.robot.hold()
+            force = round(float(np.linalg.norm(fb.force)), 2)
+            reason = (
+                f"the scraper is stuck in the vial (region {self.region + 1} of {self.params.regions}, pass "
+                f"{self.pass_index + 1} of {self.params.passes}): the retreat did not "
+                f"move it for {self.params.stuck_timeout_s:.1f} s (force {force:.0f} N). "
+                "Free the scraper by hand, then send reset (or abort)."
+            )
+            self._event(EventKind.stuck, reason, force_n=force)
+        else:
+            reason = (
+                f"{fault} (region {self.region + 1} of {self.params.regions}, pass {self.pass_index + 1} of "
+                f"{self.params.passes}). Send reset to re-home and redo the pass (or abort)."
+            )
+            self._event(EventKind.stuck, reason)
         self._set_state(RunState.needs_attention, reason)
         last_beat = 0.0
         while True:
@@ -402,7 +442,12 @@ class ScrapingRun:
                     "operator freed the scraper; re-homing and resuming the interrupted pass",
                     by=command.by,
                 )
-                self.robot.rehome()
+                try:
+                    self.robot.rehome()
+                except RobotUnreachable as err:
+                    return _Outcome("failed", _robot_reason(err))
+                except RobotFault as err:  # still caught: ask again, with what the arm said now
+                    return self._needs_attention(None, _robot_reason(err))
                 return _Outcome("reset")
             if command.cmd is CommandName.abort:
                 return self._abort(command, can_retreat=False)
@@ -437,6 +482,8 @@ class ScrapingRun:
     def _scraped_reason(self) -> str:
         """The reason of a run that scraped every selected region; when it recovered less powder
         than its target, how much, and what a chemist should look at (also sent as an event)."""
+        if not self.powder_measured():
+            return f"{ALL_SCRAPED}; powder not measured: this robot has no sensor for it, look at the vial"
         if self.target_met():
             return ALL_SCRAPED
         recovered, target = self.powder_recovered(), self.params.powder_target
@@ -507,12 +554,14 @@ class ScrapingRun:
             entry["powder_removed"] = round(entry["powder_removed"] + result.powder_removed, 6)
         sim_time = self._step_count * self.robot.control_period
         wall = time.monotonic() - self._started
+        measured = self.powder_measured()
         return {
             "state": self.state.value,
             "reason": self.reason,
-            "powder_recovered": round(self.powder_recovered(), 6),
+            "powder_measured": measured,
+            "powder_recovered": round(self.powder_recovered(), 6) if measured else None,
             "powder_target": self.params.powder_target,
-            "target_met": self.target_met(),
+            "target_met": self.target_met() if measured else None,
             "regions_scraped": sorted(regions),
             "regions_skipped": self.record.skipped_regions,
             "passes_done": len(self.record.passes),
@@ -527,6 +576,13 @@ class ScrapingRun:
             "events": self.log.events,
             "params": self.params.model_dump(mode="json", by_alias=True),
         }
+
+
+def _robot_reason(err: RobotFault | RobotUnreachable) -> str:
+    text = str(err)
+    if isinstance(err, RobotUnreachable) and "robot unreachable" not in text:
+        text = f"robot unreachable: {text}"
+    return text
 
 
 def _percent(fraction: float) -> str:

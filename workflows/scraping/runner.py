@@ -7,8 +7,9 @@ run starts without it); the run's sink, with telemetry beside it.
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any, TypeAlias, overload
 
 import gymnasium as gym
 
@@ -25,8 +26,33 @@ from workflows.scraping.params import ScrapeParams
 from workflows.scraping.procedure import EventLog, ScrapingRun
 from workflows.scripted import ScriptedScraper
 
+if TYPE_CHECKING:
+    from workflows.robots.franka.robot import FrankaScrapingRobot
 
-def make_robot(params: ScrapeParams) -> SimulatedScrapingRobot:
+RunRobot: TypeAlias = "SimulatedScrapingRobot | FrankaScrapingRobot"
+
+
+@overload
+def make_robot(params: ScrapeParams, robot_entry: None = None) -> SimulatedScrapingRobot: ...
+@overload
+def make_robot(params: ScrapeParams, robot_entry: Mapping[str, Any] | None) -> RunRobot: ...
+def make_robot(params: ScrapeParams, robot_entry: Mapping[str, Any] | None = None) -> RunRobot:
+    """The robot the run drives, by ``robot_entry``: the service's entry for ``params.robot`` (name,
+    kind, address, port, config: the driver's FrankaConfig fields, validated), None in a terminal.
+
+    'sim' is the built-in simulation, one per run; a Franka is the driver's, built by its factory
+    ``workflows.robots.franka.make_scraping_robot(params, robot_entry)`` (a ScrapingRobot).
+    """
+    if robot_entry is not None and robot_entry["kind"] == "franka":
+        # franky loads only for a real arm; the factory is the driver's (workflows/robots/franka/).
+        from workflows.robots.franka import make_scraping_robot
+
+        return make_scraping_robot(params, robot_entry)
+    if params.robot != "sim" or (robot_entry is not None and robot_entry["kind"] != "sim"):
+        raise ValueError(
+            f"robot {params.robot!r} is not the simulation and no entry of it was given: a run in the "
+            "terminal drives 'sim'; the service's robots are configured by SCRAPELAB_ROBOTS"
+        )
     env = gym.make(
         "scrapelab/PandaScrape-v0",
         vial=params.vial.model_dump(),
@@ -38,24 +64,43 @@ def make_robot(params: ScrapeParams) -> SimulatedScrapingRobot:
     return SimulatedScrapingRobot(env, press_force_n=params.press_force_n)
 
 
-def make_policy(params: ScrapeParams, robot: SimulatedScrapingRobot) -> Policy:
-    """'scripted', 'default' (the shipped TQC policy) or the path of a policy.zip / model zip."""
+def make_policy(params: ScrapeParams, robot: RunRobot) -> Policy:
+    """'scripted', 'default' (the shipped TQC policy) or the path of a policy.zip / model zip.
+
+    On the simulation the policy reads the env's frame; on a Franka, the driver's task frame, which
+    is the simulation's world by construction (``observation_origin``: the vial's floor centre).
+    """
     if params.policy == "scripted":
-        return ScriptedScraper(robot.env.spec_)
+        return ScriptedScraper(robot.env.spec_ if isinstance(robot, SimulatedScrapingRobot) else robot.spec)
     # torch and stable-baselines3 take seconds to import: only a trained policy pays for them.
     from workflows.training.policy import DEFAULT_POLICY, load_policy
 
     path = DEFAULT_POLICY if params.policy == "default" else Path(params.policy)
-    return load_policy(path).for_env(robot.env)
+    policy = load_policy(path)
+    if isinstance(robot, SimulatedScrapingRobot):
+        return policy.for_env(robot.env)
+    policy.origin = robot.observation_origin
+    return policy
 
 
-def with_telemetry(sink: Sink, telemetry: Sink, robot: SimulatedScrapingRobot) -> Sink:
+def _goal(robot: RunRobot) -> Any:
+    return robot.env.task.goal if isinstance(robot, SimulatedScrapingRobot) else robot.goal
+
+
+def close_robot(robot: RunRobot) -> None:
+    if isinstance(robot, SimulatedScrapingRobot):
+        robot.env.close()
+    else:
+        robot.close()
+
+
+def with_telemetry(sink: Sink, telemetry: Sink, robot: RunRobot) -> Sink:
     """Every message to ``sink`` and to ``telemetry``; telemetry frames also carry the pass's goal
     (world frame, m), which viewers draw and the run's own messages do not send."""
 
     def send(msg: Message, /) -> None:
         sink(msg)
-        goal = robot.env.task.goal
+        goal = _goal(robot)
         if isinstance(msg, TelemetryMessage) and goal is not None:
             msg = msg.model_copy(update={"goal": [round(float(x), 6) for x in goal]})
         telemetry(msg)
@@ -70,24 +115,29 @@ def run_scrape(
     commands: CommandSource | None = None,
     telemetry_every: int = 1,
     telemetry: Sink | None = None,
+    robot_entry: Mapping[str, Any] | None = None,
+    robot: RunRobot | None = None,
 ) -> dict[str, Any]:
     """Run the whole procedure and return its summary, also written to ``run_dir/summary.json``.
 
     ``telemetry`` (e.g. a Rerun recorder's or a viser view's non-blocking ``sink``) gets every
-    message too, telemetry frames with the pass's goal added.
+    message too, telemetry frames with the pass's goal added. ``robot_entry``: see :func:`make_robot`.
+    ``robot``: an opened robot to drive instead (e.g. ``workflows.robots.franka.open_for_run``'s);
+    the caller closes it.
     """
-    simulated = make_robot(params)
+    simulated = robot if robot is not None else make_robot(params, robot_entry)
     try:
         policy = make_policy(params, simulated)
         out = sink or null_sink
         if telemetry is not None:
             out = with_telemetry(out, telemetry, simulated)
         log = EventLog(out)  # the run's events and the fault injector's, in one summary
-        robot: ScrapingRobot = StuckScraperFaults(simulated, params.faults, log) if params.faults else simulated
-        run = ScrapingRun(params, robot, policy, sink=log, commands=commands, telemetry_every=telemetry_every)
+        driven: ScrapingRobot = StuckScraperFaults(simulated, params.faults, log) if params.faults else simulated
+        run = ScrapingRun(params, driven, policy, sink=log, commands=commands, telemetry_every=telemetry_every)
         summary = run.run()
     finally:
-        simulated.env.close()
+        if robot is None:
+            close_robot(simulated)
     if run_dir is not None:
         run_dir = Path(run_dir)
         run_dir.mkdir(parents=True, exist_ok=True)

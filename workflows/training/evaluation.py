@@ -27,6 +27,7 @@ from pydantic import BaseModel, ConfigDict, Field, field_validator
 from workflows import ENV_IDS
 from workflows.envs.config import TaskSpec
 from workflows.files import atomic_write_json
+from workflows.policies import resolve_policy_path
 from workflows.protocols import Policy
 from workflows.training.config import checked_env_kwargs
 
@@ -123,7 +124,12 @@ class EvaluateParams(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
 
     policy: Annotated[
-        str, Field(min_length=1, max_length=4096, description="'default' (shipped) or the path of a policy.zip.")
+        str,
+        Field(
+            min_length=1,
+            max_length=4096,
+            description="'default' or another shipped policy's name (workflows/policies), or the path of a policy.zip.",
+        ),
     ] = "default"
     episodes: Annotated[int, Field(ge=1, le=1_000)] = 20
     seed: Annotated[int, Field(ge=0, le=2**31 - 1)] = 10_000
@@ -148,9 +154,7 @@ class EvaluateParams(BaseModel):
 
 
 def policy_path(policy: str) -> Path:
-    from workflows.training.policy import DEFAULT_POLICY
-
-    return DEFAULT_POLICY if policy == "default" else Path(policy)
+    return resolve_policy_path(policy)
 
 
 def run_evaluation(

@@ -24,11 +24,11 @@ from stable_baselines3.common.base_class import BaseAlgorithm
 from workflows.envs.config import VialSpec
 from workflows.envs.task import floor_centre
 from workflows.files import write_atomically
+from workflows.policies import DEFAULT_POLICY as DEFAULT_POLICY  # re-exported
 from workflows.training.config import Algo, TrainConfig
 from workflows.training.envs import POSITION_SCALE, agent_origin, make_env, to_agent_observation
 
 FORMAT = "scrapelab-policy/1"
-DEFAULT_POLICY = Path(__file__).resolve().parents[1] / "policies" / "tqc_panda_scrape_v0.zip"
 _POLICY_CLASSES = {Algo.tqc: TQC.policy_aliases["MultiInputPolicy"], Algo.sac: SAC.policy_aliases["MultiInputPolicy"]}
 
 

@@ -13,6 +13,7 @@ from __future__ import annotations
 import contextlib
 import json
 import logging
+import math
 import time
 from contextlib import AbstractContextManager
 from dataclasses import dataclass
@@ -149,6 +150,7 @@ class TrainingRun:
         self.stages = config.stages()
         self.stage_index = 0
         self.best_success = -1.0
+        self.best_return = -math.inf
         self.metrics_path = self.run_dir / "metrics.jsonl"
         self.eval_observer: EpisodeObserver | None = None
         self._started = time.monotonic()
@@ -168,8 +170,10 @@ class TrainingRun:
             **result.as_dict(),
         }
         append_jsonl(self.metrics_path, record)
-        if result.success_rate > self.best_success:
-            self.best_success = result.success_rate
+        # Best: the highest success, and among equal successes the highest return (with the
+        # force-band reward, the policy that reaches the goal pressing least).
+        if (result.success_rate, result.mean_return) > (self.best_success, self.best_return):
+            self.best_success, self.best_return = result.success_rate, result.mean_return
             save_model_atomically(model, self.run_dir / "model_best.zip")
             export_policy(model, self.config, self.run_dir / "policy.zip")
         return record
@@ -214,7 +218,7 @@ class TrainingRun:
             evaluation.begin_stage(stage, model.num_timesteps)
             # "Best" is judged on the current stage's task: a policy that mastered an easier stage
             # must not keep model_best.zip from the one that does the final task best.
-            self.best_success = -1.0
+            self.best_success, self.best_return = -1.0, -math.inf
             budget = stage.max_steps + carried
             began = model.num_timesteps
             model.lr_schedule = StageLearningRate(

@@ -26,6 +26,7 @@ from server.jobs.params import JobKind, PolicyRefError, validate_params
 from server.jobs.states import ACTIVE, TERMINAL, IllegalTransition, JobState
 from server.jobs.store import create_job, list_events, list_jobs
 from server.models import Job
+from server.robots import UnknownRobot
 from server.schemas import JobCreate, JobEventPublic, JobFile, JobPublic, JobsPublic
 from server.telemetry import RECORDING
 
@@ -65,15 +66,23 @@ def submit_job(
     kind = JobKind(body.kind)
     try:
         public, worker = validate_params(kind, body.params.model_dump(mode="json", by_alias=True), policy_of)
-    except PolicyRefError as err:
+        robot = settings.robot_registry.resolve(str(public["robot"])) if kind is JobKind.scrape else None
+    except (PolicyRefError, UnknownRobot) as err:
+        field = err.field if isinstance(err, PolicyRefError) else "robot"
         raise RequestValidationError(
-            [{"loc": ["body", "params", err.field], "msg": str(err), "type": "value_error"}]
+            [{"loc": ["body", "params", field], "msg": str(err), "type": "value_error"}]
         ) from err
     run_dir = None
     try:  # the job whole (its row, its events, its job.json) or nothing of it
-        job = create_job(session, kind.value, public, who.who, settings.jobs_dir.resolve())
+        # The robot is pinned now (name, address, the digest of its configuration; the configuration
+        # itself goes to the worker's job.json only): a restart or a new configuration cannot move the job.
+        pinned = {**robot.public(), "digest": robot.digest()} if robot is not None else None
+        exclusive = robot.name if robot is not None and robot.exclusive else None
+        job = create_job(
+            session, kind.value, public, who.who, settings.jobs_dir.resolve(), robot=exclusive, robot_entry=pinned
+        )
         run_dir = Path(job.run_dir)
-        channel.write_job_file(run_dir, job.id, job.kind, worker)
+        channel.write_job_file(run_dir, job.id, job.kind, worker, robot.for_worker() if robot else None)
         session.commit()
     except (OSError, OperationalError) as err:
         with contextlib.suppress(SQLAlchemyError):

@@ -34,7 +34,7 @@ export async function jobsPage(root, query) {
     "table",
     { class: "jobs", "data-testid": "jobs" },
     h("caption", { class: "visually-hidden" }, "Jobs, newest first"),
-    h("thead", {}, h("tr", {}, ["Job", "Kind", "State", "Progress", "Started", "Duration", "By"].map((c) => h("th", { scope: "col" }, c)))),
+    h("thead", {}, h("tr", {}, ["Job", "Kind", "Robot", "State", "Progress", "Started", "Duration", "By"].map((c) => h("th", { scope: "col" }, c)))),
     tbody,
   );
   fill(
@@ -56,6 +56,7 @@ export async function jobsPage(root, query) {
       tr,
       h("td", {}, h("a", { href: `#/jobs/${job.id}` }, job.id)),
       h("td", {}, KIND_WORDS[job.kind] || job.kind),
+      h("td", { "data-robot": job.robot?.name || "" }, job.robot?.name || "–"),
       h("td", {}, h("span", { class: "state-badges" }, stateBadge(job.state), targetBadge(job))),
       h("td", { class: "progress-cell" }, progressBar(fraction, `${job.id} progress`), h("span", {}, text)),
       h("td", {}, h("time", { datetime: job.started_at || "" }, fmtTime(job.started_at))),
@@ -68,7 +69,7 @@ export async function jobsPage(root, query) {
 
   function showCount() {
     fill(count, total > rows.size ? `Showing the newest ${rows.size} of ${total} jobs.` : `${rows.size} job${rows.size === 1 ? "" : "s"}.`);
-    if (!rows.size) fill(tbody, h("tr", {}, h("td", { colspan: 7, class: "empty" }, "No jobs match. Start one with the buttons above.")));
+    if (!rows.size) fill(tbody, h("tr", {}, h("td", { colspan: 8, class: "empty" }, "No jobs match. Start one with the buttons above.")));
   }
 
   // Subscribe before the first page loads, so a job that changes meanwhile is not missed.

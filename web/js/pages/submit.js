@@ -6,6 +6,7 @@ import { fill, h } from "../dom.js";
 import { ParamForm, parseIntList } from "../forms.js";
 import { loadSchemas, property, propertyNames } from "../schema.js";
 import { canWrite, onUserChange } from "../session.js";
+import { ROBOT_KINDS } from "../widgets.js";
 
 // Readable labels for the values the schema enumerates (a value without one shows as itself).
 const ENVS = [
@@ -36,8 +37,9 @@ export async function submitPage(root, kind = "scrape") {
   );
   const spec = FORMS[kind] || FORMS.scrape;
   const form = new ParamForm(kind);
-  const policies = await trainedPolicies();
-  const body = spec.build(form, policies);
+  const [trained, shipped, robots] = await Promise.all([trainedPolicies(), shippedPolicies(), kind === "scrape" ? configuredRobots() : []]);
+  const policies = { trained, shipped };
+  const body = spec.build(form, policies, robots);
   const submit = h("button", { type: "submit", class: "primary", "data-testid": "submit" }, `Start ${spec.title.toLowerCase()}`);
   const writeNote = h("p", { class: "note", role: "note" });
   const el = h(
@@ -79,6 +81,47 @@ async function trainedPolicies() {
   }
 }
 
+/** The shipped policies by name (GET /api/policies): "default" names the one marked default. */
+async function shippedPolicies() {
+  try {
+    return await get("/api/policies");
+  } catch {
+    return [];
+  }
+}
+
+/** The robots a scraping run may name, with their states (GET /api/robots); the simulation if unknown. */
+async function configuredRobots() {
+  try {
+    return await get("/api/robots");
+  } catch {
+    return [{ name: "sim", kind: "sim", address: null, port: null, state: "idle", job_id: null, queued: 0 }];
+  }
+}
+
+const ROBOT_STATES = { idle: "idle", busy: "busy", unreachable: "unreachable" };
+
+function robotLabel(robot) {
+  if (robot.kind === "sim") return "sim · the built-in simulation (any number of runs at once)";
+  const state = robot.state === "busy" ? `busy with job ${robot.job_id}` : ROBOT_STATES[robot.state] || robot.state;
+  const queue = robot.queued ? `, ${robot.queued} queued` : "";
+  return `${robot.name} · ${ROBOT_KINDS[robot.kind] || robot.kind} at ${robot.address} · ${state}${queue}`;
+}
+
+function robotSelect(form, robots) {
+  const p = { ...property("ScrapeParams", "robot"), type: "enum", enum: robots.map((r) => r.name) };
+  const field = form.field("robot", p, { label: "Robot", hint: "A robot runs one job at a time: a run for a busy robot waits in the queue until it is free." });
+  field.classList.add("wide");
+  field.input.dataset.testid = "robot-select";
+  const byName = Object.fromEntries(robots.map((r) => [r.name, r]));
+  for (const option of field.input.options) {
+    const robot = byName[option.value];
+    option.textContent = robotLabel(robot);
+    option.dataset.state = robot.state;
+  }
+  return field;
+}
+
 function section(title, ...children) {
   return h("fieldset", {}, h("legend", {}, title), h("div", { class: "grid-fields" }, children));
 }
@@ -100,15 +143,22 @@ function humanise(name) {
 }
 
 function policySelect(form, policies, named) {
-  const p = { ...property(named.component, "policy"), type: "enum", enum: [...named.choices.map(([v]) => v), ...policies.map((j) => `job:${j.id}`)] };
-  const field = form.field("policy", p, { label: "Policy", hint: "The shipped policy, the scripted controller, or the policy of a finished training job." });
+  const byDefault = policies.shipped.find((p) => p.default);
+  const shipped = [
+    ["default", byDefault ? `default · ${byDefault.name}: ${byDefault.description}` : "default · the shipped policy"],
+    ...policies.shipped.map((p) => [p.name, `${p.name} · ${p.description}`]),
+  ];
+  const choices = [...shipped, ...named.choices];
+  const trained = policies.trained.map((j) => [`job:${j.id}`, `job:${j.id} · ${j.params.algo} on ${j.params.env_id.split("/").pop()}, ${j.params.steps} steps, by ${j.submitted_by}`]);
+  const p = { ...property(named.component, "policy"), type: "enum", enum: [...choices, ...trained].map(([v]) => v) };
+  const field = form.field("policy", p, { label: "Policy", hint: "A shipped policy, the scripted controller, or the policy of a finished training job." });
   field.classList.add("wide");
-  const labels = Object.fromEntries([...named.choices, ...policies.map((j) => [`job:${j.id}`, `job:${j.id} · ${j.params.algo} on ${j.params.env_id.split("/").pop()}, ${j.params.steps} steps, by ${j.submitted_by}`])]);
+  const labels = Object.fromEntries([...choices, ...trained]);
   for (const option of field.input.options) option.textContent = labels[option.value] || option.value;
   return field;
 }
 
-function scrapeForm(form, policies) {
+function scrapeForm(form, policies, robots) {
   const P = (name) => property("ScrapeParams", name);
   const faultRows = h("div", { class: "rows", "data-testid": "faults" });
   let faults = 0;
@@ -150,7 +200,8 @@ function scrapeForm(form, policies) {
   return [
     section(
       "Run",
-      policySelect(form, policies, { component: "ScrapeParams", choices: [["default", "default · the shipped TQC policy"], ["scripted", "scripted · the controller without learning"]] }),
+      robotSelect(form, robots),
+      policySelect(form, policies, { component: "ScrapeParams", choices: [["scripted", "scripted · the controller without learning"]] }),
       form.field("regions", P("regions"), { label: "Regions around the wall" }),
       form.field("passes", P("passes"), { label: "Passes per region" }),
       form.field("force_limit_n", P("force_limit_n"), { label: "|Fz| limit (N)" }),
@@ -306,7 +357,7 @@ function evaluateForm(form, policies) {
   return [
     section(
       "Evaluate a policy",
-      policySelect(form, policies, { component: "EvaluateParams", choices: [["default", "default · the shipped TQC policy"]] }),
+      policySelect(form, policies, { component: "EvaluateParams", choices: [] }),
       form.field("episodes", P("episodes"), { label: "Episodes" }),
       form.field("seed", P("seed"), { label: "First episode's seed" }),
       env,

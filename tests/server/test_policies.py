@@ -1,0 +1,37 @@
+"""The shipped policies by name: listed for the dashboard, each accepted by scraping and evaluation
+jobs, and an unknown name refused with the choices."""
+
+import pytest
+
+from server.jobs.params import JobKind, PolicyRefError, validate_params
+from tests.server.conftest import Api, auth
+from workflows.policies import DEFAULT_POLICY_NAME, SHIPPED_POLICIES
+
+
+def no_training_jobs(job_id: str) -> str:
+    return f"no training job {job_id!r}"
+
+
+def test_the_shipped_policies_are_listed_with_the_default_marked(service: Api) -> None:
+    response = service.client.get("/api/policies", headers=auth("viewer"))
+    assert response.status_code == 200, response.text
+    listed = response.json()
+    assert [p["name"] for p in listed] == list(SHIPPED_POLICIES)
+    assert [p["name"] for p in listed if p["default"]] == [DEFAULT_POLICY_NAME]
+    assert all(p["description"] for p in listed)
+    assert all(SHIPPED_POLICIES[p["name"]].path.is_file() for p in listed)
+
+
+@pytest.mark.parametrize("kind", [JobKind.scrape, JobKind.evaluate])
+def test_every_shipped_policy_can_be_named_by_a_job(kind: JobKind) -> None:
+    for name in ["default", *SHIPPED_POLICIES]:
+        public, worker = validate_params(kind, {"policy": name}, no_training_jobs)
+        assert public["policy"] == name and worker["policy"] == name  # the worker resolves names itself
+
+
+def test_an_unknown_policy_name_is_refused_with_the_choices() -> None:
+    with pytest.raises(PolicyRefError) as err:
+        validate_params(JobKind.evaluate, {"policy": "paper_v9"}, no_training_jobs)
+    assert err.value.field == "policy"
+    for name in ["default", *SHIPPED_POLICIES]:
+        assert f"'{name}'" in str(err.value)
