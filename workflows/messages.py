@@ -59,6 +59,8 @@ class EventKind(StrEnum):
     command_ignored = "command_ignored"
     bad_command = "bad_command"
     powder_target_missed = "powder_target_missed"  # every region scraped, less powder recovered than asked
+    robot_fault = "robot_fault"  # the arm stopped itself (a reflex, a control error): a person looks
+    robot_unreachable = "robot_unreachable"  # the connection to the arm is lost: a person looks
     # an evaluation
     episode_end = "episode_end"
     # the service, about the job
@@ -73,6 +75,8 @@ class EventKind(StrEnum):
     reset_failed = "reset_failed"
     recording = "recording"
     unreadable_message = "unreadable_message"
+    waiting = "waiting"  # a queued job waits for its robot (held by another job)
+    robot_released = "robot_released"  # a job's worker has exited: its robot is free for the next job
 
 
 # Every other kind is information.
@@ -91,7 +95,13 @@ _WARNINGS = {
     EventKind.recording,
     EventKind.unreadable_message,
 }
-_ERRORS = {EventKind.stuck, EventKind.vial_toppled, EventKind.reset_failed}
+_ERRORS = {
+    EventKind.stuck,
+    EventKind.vial_toppled,
+    EventKind.reset_failed,
+    EventKind.robot_fault,
+    EventKind.robot_unreachable,
+}
 SEVERITY: dict[EventKind, Severity] = {
     kind: Severity.error if kind in _ERRORS else Severity.warning if kind in _WARNINGS else Severity.info
     for kind in EventKind

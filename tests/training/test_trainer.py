@@ -16,7 +16,7 @@ from pydantic import ValidationError
 from sb3_contrib import TQC
 from stable_baselines3.common.save_util import load_from_zip_file
 
-from workflows.envs.config import START_INSIDE_TOP, START_OUTSIDE
+from workflows.envs.config import START_INSIDE_TOP, START_OUTSIDE, RewardSpec
 from workflows.files import read_jsonl
 from workflows.training.config import CurriculumStage
 from workflows.training.envs import make_env
@@ -86,7 +86,8 @@ def test_short_run_produces_every_artifact(tmp_path, tiny_config):
 def test_saved_policy_reproduces_its_evaluation_and_runs_on_other_geometry(tmp_path, tiny_config):
     train(tiny_config(seed=3), tmp_path)
     evals = [r for r in read_jsonl(tmp_path / "metrics.jsonl") if r["type"] == "eval"]
-    best = max(evals, key=lambda r: r["success_rate"])  # first eval reaching the best: what policy.zip holds
+    # The best evaluation (success, then return, the first of equals): what policy.zip holds.
+    best = max(evals, key=lambda r: (r["success_rate"], r["mean_return"]))
     policy = load_policy(tmp_path / "policy.zip")
     assert policy.manifest["algo"] == "tqc"
     env = make_env("scrapelab/PandaScrape-v0").env
@@ -238,3 +239,29 @@ def test_a_stage_can_decay_its_learning_rate_to_settle(tmp_path, tiny_config):
 def test_a_stage_learning_rate_end_is_validated():
     with pytest.raises(ValidationError, match="learning_rate_end"):
         CurriculumStage(name="s", start=START_OUTSIDE, max_steps=10, learning_rate_end=2.0)
+
+
+def test_a_stage_can_change_the_reward_and_relabels_what_came_before(tmp_path, tiny_config):
+    # Learn contact with the paper's reward, then tighten to the force band: HER relabels the
+    # transitions stored under the first reward with the second, so their infos must carry the force.
+    stages = [
+        {"name": "contact", "start": START_INSIDE_TOP.model_dump(), "max_steps": 150},
+        {"name": "band", "start": START_INSIDE_TOP.model_dump(), "max_steps": 150, "reward": {"variant": "force_band"}},
+    ]
+    result = train(tiny_config(curriculum=stages), tmp_path)
+    assert result["end"] == "completed" and result["steps"] == 300
+    ends = [(r["stage"], r["reason"]) for r in read_jsonl(tmp_path / "metrics.jsonl") if r["type"] == "stage_end"]
+    assert ends == [("contact", "budget"), ("band", "budget")]
+
+
+def test_set_reward_changes_the_reward_of_a_stored_transition():
+    env = make_env("scrapelab/PandaScrape-v0", for_training=True)
+    env.reset(seed=0)
+    for _ in range(4):  # into the wall at full speed: a hard press
+        obs, _, _, _, info = env.step(np.array([0.0, 1.0, 0.0], dtype=np.float32))
+    assert np.linalg.norm(info["force"]) > 20.0  # kept for a later stage's reward
+    paper = env.compute_reward(obs["achieved_goal"], obs["desired_goal"], info)
+    env.set_reward(RewardSpec(variant="force_band"))
+    band = env.compute_reward(obs["achieved_goal"], obs["desired_goal"], info)
+    assert band < paper - 5.0  # the limit's penalty, on the same stored transition
+    env.close()

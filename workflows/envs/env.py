@@ -14,7 +14,7 @@ from gymnasium import spaces
 from gymnasium.utils import seeding
 from panda_gym.envs.core import RobotTaskEnv
 
-from workflows.envs.config import START_INSIDE_TOP, START_OUTSIDE, StartRegion, TaskSpec, task_spec
+from workflows.envs.config import START_INSIDE_TOP, START_OUTSIDE, RewardSpec, StartRegion, TaskSpec, task_spec
 from workflows.envs.panda import PandaScraper
 from workflows.envs.sim import ScrapeSim
 from workflows.envs.task import VIAL_POSITION, Scrape
@@ -176,6 +176,14 @@ class ScrapeEnv(RobotTaskEnv):
         """Where the next episodes start (a curriculum widens it stage by stage)."""
         start = region if isinstance(region, StartRegion) else StartRegion.model_validate(region)
         self.spec_ = self.spec_.model_copy(update={"start": start})
+        self.task.spec = self.spec_
+
+    def set_reward(self, reward: RewardSpec | dict[str, Any]) -> None:
+        """The reward of the next steps (a curriculum may change it stage by stage: learn contact with
+        the paper's reward, then keep the force in a band). ``compute_reward`` uses it at once, on
+        relabelled transitions of the past too, so their ``info`` must hold what it reads."""
+        spec = reward if isinstance(reward, RewardSpec) else RewardSpec.model_validate(reward)
+        self.spec_ = self.spec_.model_copy(update={"reward": spec})
         self.task.spec = self.spec_
 
     # save_state / restore_state also carry the task's own state (goal, powder, vial rotation).

@@ -12,9 +12,10 @@ event, so that a partial success never reads as a plain one.
 
 A robot that stops itself (:class:`~workflows.robots.interface.RobotFault`: a reflex, a control
 error) puts the run in ``needs_attention`` with the fault as its reason, as a stuck scraper does; one
-that no longer answers (:class:`~workflows.robots.interface.RobotUnreachable`) fails it, saying
-"robot unreachable". A robot that cannot measure the powder (a NaN map: a real cell) scrapes every
-selected region and its summary says "powder not measured" instead of a figure.
+that no longer answers (:class:`~workflows.robots.interface.RobotUnreachable`) during a pass asks
+for a person too (the arm may be in the vial), saying "robot unreachable"; outside a pass it fails
+the run. A robot that cannot measure the powder (a NaN map: a real cell) scrapes every selected
+region and its summary says "powder not measured" instead of a figure.
 """
 
 from __future__ import annotations
@@ -238,8 +239,8 @@ class ScrapingRun:
         except (RobotFault, RobotUnreachable) as err:
             # Outside a pass (taking or returning the tool, turning the vial): nothing to redo, so stop.
             outcome = _Outcome("failed", _robot_reason(err))
-            if isinstance(err, RobotFault):
-                self._event(EventKind.stuck, outcome.reason)
+            kind = EventKind.robot_fault if isinstance(err, RobotFault) else EventKind.robot_unreachable
+            self._event(kind, outcome.reason)
         if outcome.end == "aborted":
             final, reason = RunState.aborted, outcome.reason
         elif outcome.end == "failed":
@@ -313,10 +314,10 @@ class ScrapingRun:
         """One pass and its retreat; a robot fault during it asks an operator, as a stuck scraper does."""
         try:
             return self._scrape_pass(region, pass_index, resumed)
-        except RobotUnreachable as err:  # the failed state's reason says so (messages have no event for it)
-            return _Outcome("failed", _robot_reason(err))
+        except RobotUnreachable as err:  # the arm may still be in the vial: a person looks, then resets
+            return self._needs_attention(None, _robot_reason(err), EventKind.robot_unreachable)
         except RobotFault as err:
-            return self._needs_attention(None, _robot_reason(err))
+            return self._needs_attention(None, _robot_reason(err), EventKind.robot_fault)
 
     def _scrape_pass(self, region: int, pass_index: int, resumed: bool) -> _Outcome:
         params = self.params
@@ -408,7 +409,7 @@ class ScrapingRun:
         self.robot.hold()
         return _Outcome("failed", reason)
 
-    def _needs_attention(self, fb: Feedback | None, fault: str = "") -> _Outcome:
+    def _needs_attention(self, fb: Feedback | None, fault: str = "", kind: EventKind = EventKind.stuck) -> _Outcome:
         """Hold still and wait for an operator: the scraper is stuck (``fb``, the last feedback) or the
         robot reported ``fault``; reset re-homes and redoes the pass, abort ends the run."""
         if fb is not None:
@@ -426,7 +427,7 @@ class ScrapingRun:
                 f"{fault} (region {self.region + 1} of {self.params.regions}, pass {self.pass_index + 1} of "
                 f"{self.params.passes}). Send reset to re-home and redo the pass (or abort)."
             )
-            self._event(EventKind.stuck, reason)
+            self._event(kind, reason)
         self._set_state(RunState.needs_attention, reason)
         last_beat = 0.0
         while True:
@@ -444,10 +445,10 @@ class ScrapingRun:
                 )
                 try:
                     self.robot.rehome()
-                except RobotUnreachable as err:
-                    return _Outcome("failed", _robot_reason(err))
+                except RobotUnreachable as err:  # still gone: ask again (abort ends the run)
+                    return self._needs_attention(None, _robot_reason(err), EventKind.robot_unreachable)
                 except RobotFault as err:  # still caught: ask again, with what the arm said now
-                    return self._needs_attention(None, _robot_reason(err))
+                    return self._needs_attention(None, _robot_reason(err), EventKind.robot_fault)
                 return _Outcome("reset")
             if command.cmd is CommandName.abort:
                 return self._abort(command, can_retreat=False)
@@ -471,12 +472,21 @@ class ScrapingRun:
                     break
         else:
             self._event(EventKind.retreat_skipped, "the scraper is stuck: no retreat; free it by hand")
-        self.robot.hold()
-        self._set_state(RunState.returning_tool)
-        self.robot.return_tool()
+        aborted = f"aborted by {command.by or 'operator'}"
+        try:
+            self.robot.hold()
+            self._set_state(RunState.returning_tool)
+            self.robot.return_tool()
+        except (RobotUnreachable, RobotFault) as err:
+            # The operator's decision stands; the arm could not be told more (it has stopped itself:
+            # libfranka stops an arm whose controller goes silent).
+            reason = _robot_reason(err)
+            kind = EventKind.robot_fault if isinstance(err, RobotFault) else EventKind.robot_unreachable
+            self._event(kind, f"{reason}: the scraper was not returned; see to the arm")
+            return _Outcome("aborted", f"{aborted}; {reason}: the scraper was not returned")
         returned = "scraper back in its holder" if can_retreat else "scraper left for the operator"
         self._event(EventKind.tool_returned, returned)
-        return _Outcome("aborted", f"aborted by {command.by or 'operator'}")
+        return _Outcome("aborted", aborted)
 
     # -- results ----------------------------------------------------------------------------------
     def _scraped_reason(self) -> str:

@@ -21,7 +21,7 @@ import yaml
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
 from workflows import ENV_IDS
-from workflows.envs.config import START_INSIDE_TOP, START_OUTSIDE, StartRegion, TaskSpec, task_spec
+from workflows.envs.config import START_INSIDE_TOP, START_OUTSIDE, RewardSpec, StartRegion, TaskSpec, task_spec
 
 HYPERPARAMS_FILE = Path(__file__).with_name("hyperparams.yml")
 MAX_STEPS = 100_000_000
@@ -95,6 +95,13 @@ class CurriculumStage(_Model):
     max_steps: Annotated[int, Field(ge=1, le=MAX_STEPS, description="Step budget of the stage.")]
     promote_at: Annotated[
         float | None, Field(ge=0.0, le=1.0, description="Evaluation success that ends the stage early.")
+    ] = None
+    reward: Annotated[
+        RewardSpec | None,
+        Field(
+            description="The stage's reward (default: the run's env_kwargs.reward), e.g. the paper's to learn "
+            "contact first, then the force band."
+        ),
     ] = None
     learning_rate: Annotated[
         float | None,

@@ -15,7 +15,7 @@ import numpy as np
 from gymnasium import spaces
 
 import workflows.envs.registration  # noqa: F401  (registers the environments)
-from workflows.envs.config import StartRegion
+from workflows.envs.config import RewardSpec, StartRegion
 from workflows.envs.task import floor_centre
 
 POSITION_SCALE = 100.0  # observation units per metre: centimetres
@@ -63,6 +63,9 @@ class GoalScaling(gym.ObservationWrapper):
     def set_start_region(self, region: StartRegion) -> None:
         self.env.unwrapped.set_start_region(region)  # type: ignore[attr-defined]
 
+    def set_reward(self, reward: RewardSpec) -> None:
+        self.env.unwrapped.set_reward(reward)  # type: ignore[attr-defined]
+
 
 class RewardTermsOnly(gym.Wrapper):
     """Keeps only the reward terms in ``info``: HER deep-copies the info of every sampled
@@ -73,7 +76,9 @@ class RewardTermsOnly(gym.Wrapper):
     def __init__(self, env: gym.Env) -> None:
         super().__init__(env)
         task = env.unwrapped.task  # type: ignore[attr-defined]
-        self.keys = (*task.reward_info_keys, "is_success")
+        # The force always: a curriculum stage may switch to the force-band reward, which reads it
+        # on the transitions stored before the switch too.
+        self.keys = tuple(dict.fromkeys((*task.reward_info_keys, "force", "is_success")))
 
     def step(self, action: Any) -> tuple[Any, Any, bool, bool, dict[str, Any]]:
         obs, reward, terminated, truncated, info = self.env.step(action)

@@ -211,6 +211,9 @@ class TrainingRun:
             self.stage_index = index
             env.set_start_region(stage.start)
             self.eval_env.set_start_region(stage.start)
+            if stage.reward is not None:
+                env.set_reward(stage.reward)
+                self.eval_env.set_reward(stage.reward)
             append_jsonl(
                 self.metrics_path,
                 {"type": "stage", "steps": int(model.num_timesteps), "stage": stage.name, "index": index},

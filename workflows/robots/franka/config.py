@@ -138,6 +138,15 @@ class FrankaConfig(BaseModel):
             "fault controls); null on a real arm, whose run reports the powder as not measured."
         ),
     ] = None
+    dry_run_height_m: Annotated[
+        float,
+        Field(
+            ge=0.0,
+            le=0.3,
+            description="Lift the whole task (starts, goals, the policy's frame) this far above the vial: 0 for a "
+            "run; e.g. 0.1 for the first test of a new cell, every motion of a run in the air above the vial.",
+        ),
+    ] = 0.0
     connect_timeout_s: Annotated[float, Field(gt=0.0, le=600.0)] = 30.0
     step_timeout_s: Annotated[
         float,
