@@ -25,7 +25,7 @@ COPY scrapelab ./scrapelab
 COPY workflows ./workflows
 COPY server ./server
 COPY web ./web
-RUN pip install ".[postgres]" \
+RUN pip install ".[postgres,franka]" \
     && useradd --create-home --uid 10001 scrapelab \
     && mkdir -p /data && chown scrapelab /data
 

@@ -750,6 +750,11 @@ class Supervisor:
             try:
                 if msg.state == JobState.needs_attention.value and job.state == JobState.running.value:
                     transition(session, job, JobState.needs_attention, msg.reason)
+                elif msg.state == JobState.needs_attention.value and job.state == JobState.needs_attention.value:
+                    # The run answered a reset by asking again (the arm still unreachable, the fault
+                    # still there): the job still needs a person, and may be reset again.
+                    job.reset_requested_at = job.reset_requested_by = None
+                    add_event(session, job, "state", f"still needs attention: {msg.reason}")
                 elif msg.state not in {s.value for s in TERMINAL} and job.state == JobState.needs_attention.value:
                     transition(session, job, JobState.running, f"resumed: {msg.state}")
                     job.reset_requested_at = job.reset_requested_by = None

@@ -57,7 +57,7 @@ def service(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Service]:
         port=free_port(),
     )
     with serving(settings) as url, httpx.Client(base_url=url, timeout=30) as client:
-        service = Service(url, Api(client, settings))  # type: ignore[arg-type]  (httpx.Client has the same calls)
+        service = Service(url, Api(client, settings))  # type: ignore[arg-type]  # httpx.Client has the same calls
         service.experiment_id = service.api.submit("train", SHORT_EXPERIMENT)["id"]
         yield service
 

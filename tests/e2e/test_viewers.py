@@ -45,7 +45,7 @@ def service(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Api]:
         port=free_port(),
     )
     with serving(settings) as url, httpx.Client(base_url=url, timeout=30) as client:
-        yield Api(client, settings)  # type: ignore[arg-type]  (httpx.Client has the same calls)
+        yield Api(client, settings)  # type: ignore[arg-type]  # httpx.Client has the same calls
 
 
 @pytest.fixture(scope="module")

@@ -19,11 +19,33 @@ export function stateBadge(state) {
   return h("span", { class: `badge state-${state}`, "data-testid": "state", "data-state": state }, STATE_WORDS[state] || state);
 }
 
+/** A scraping run's result says so when its robot could not measure the powder (a real arm has no
+ * sensor for it: `powder_measured` false, `powder_recovered` and `target_met` null). */
+export function powderUnmeasured(result) {
+  return Boolean(result) && (result.powder_measured === false || (result.powder_measured === undefined && result.powder_recovered === null));
+}
+
+export const POWDER_NOT_MEASURED = "powder not measured";
+
+/** The powder a run recovered, as a figure, or "powder not measured". */
+export function powderText(result) {
+  return powderUnmeasured(result) ? POWDER_NOT_MEASURED : fmtPercent(result?.powder_recovered);
+}
+
 /** Beside a succeeded scraping run that recovered less powder than its target: "target not met"
- * with both figures. Nothing for a run that met it, nor for any other job. */
+ * with both figures; beside one whose robot could not measure the powder: "powder not measured".
+ * Nothing for a run that met it, nor for any other job. */
 export function targetBadge(job) {
   const r = job.result;
-  if (job.kind !== "scrape" || job.state !== "succeeded" || r?.target_met !== false) return null;
+  if (job.kind !== "scrape" || job.state !== "succeeded") return null;
+  if (powderUnmeasured(r)) {
+    return h(
+      "span",
+      { class: "badge powder-not-measured", "data-testid": "powder-not-measured", title: "The robot has no sensor for the powder: the run could not judge its target. Look at the vial." },
+      POWDER_NOT_MEASURED,
+    );
+  }
+  if (r?.target_met !== false) return null;
   const figures = `${fmtPercent(r.powder_recovered)} recovered, target ${fmtPercent(r.powder_target, 0)}`;
   return h(
     "span",
@@ -41,7 +63,8 @@ export function progressSummary(job) {
   if (job.kind === "scrape" && Number.isFinite(p.regions)) {
     const text = `region ${p.region + 1} of ${p.regions}, pass ${p.pass + 1} of ${p.passes}`;
     const powder = job.result?.powder_recovered ?? p.powder_recovered;
-    return { text: Number.isFinite(powder) ? `${text} · powder ${fmtPercent(powder)}` : text, fraction: scrapeFraction(p, job) };
+    const said = Number.isFinite(powder) ? ` · powder ${fmtPercent(powder)}` : powderUnmeasured(job.result) ? ` · ${POWDER_NOT_MEASURED}` : "";
+    return { text: text + said, fraction: scrapeFraction(p, job) };
   }
   if (job.kind === "train" && Number.isFinite(p.total_steps)) {
     const fraction = p.total_steps ? p.steps / p.total_steps : 0;

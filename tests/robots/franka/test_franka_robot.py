@@ -15,6 +15,7 @@ from workflows.messages import CommandName, EventMessage, Message, StateMessage,
 from workflows.protocols import CommandQueue
 from workflows.robots.franka import FrankaConfig, make_scraping_robot
 from workflows.robots.franka.channel import RigChannel
+from workflows.robots.franka.launch import spawn_rig
 from workflows.scraping import runner
 from workflows.scraping.params import ScrapeParams, StuckFault
 from workflows.scraping.procedure import ScrapingRun
@@ -160,20 +161,53 @@ def test_abort_during_a_pass_stops_the_robot(rig: Rig) -> None:
     assert np.linalg.norm(second - first) < 2e-4, "the arm still moves after the abort"
 
 
-def test_killing_the_simulator_fails_the_run_as_unreachable(own_rig: Rig) -> None:
+def test_killing_the_simulator_asks_a_person_and_abort_then_ends_the_run(own_rig: Rig) -> None:
+    # The arm may be left in the vial: a lost connection stops the run and asks a person, as a
+    # stuck scraper does; a reset finds it still gone (and asks again), an abort ends the run.
     params = ScrapeParams(policy="scripted", regions=24, passes=3, only_regions=[0], robot="rig")
+    commands = CommandQueue()
     log = Recorder()
+    asked: list[str] = []
 
     def on_message(msg: Message) -> None:
         if isinstance(msg, TelemetryMessage) and msg.step == 5:
             own_rig.process.kill()
+        if isinstance(msg, StateMessage) and msg.state == "needs_attention":
+            asked.append(msg.reason)
+            commands.put(CommandName.reset if len(asked) == 1 else CommandName.abort, by="test")
 
     log.on_message = on_message
     started = time.monotonic()
-    summary = run_in_thread(lambda: runner.run_scrape(params, sink=log, robot_entry=own_rig.entry()))
-    assert summary["state"] in ("failed", "needs_attention")
-    assert "robot unreachable" in summary["reason"]
+    summary = run_in_thread(lambda: runner.run_scrape(params, sink=log, commands=commands, robot_entry=own_rig.entry()))
+    assert summary["state"] == "aborted" and "aborted by test" in summary["reason"]
+    assert len(asked) == 2 and all("robot unreachable" in reason for reason in asked)
+    kinds = [m.kind.value for m in log.messages if isinstance(m, EventMessage)]
+    assert kinds.count("robot_unreachable") >= 2 and "reset" in kinds
     assert time.monotonic() - started < 120
+
+
+def test_a_reset_reconnects_to_a_simulator_that_is_back_and_the_run_completes(own_rig: Rig) -> None:
+    # The arm comes back (a new franky-sim on the same address and side port): the operator's reset
+    # connects again, re-homes and redoes the pass.
+    params = ScrapeParams(policy="scripted", regions=24, passes=1, only_regions=[0], robot="rig")
+    commands = CommandQueue()
+    log = Recorder()
+
+    def on_message(msg: Message) -> None:
+        if isinstance(msg, TelemetryMessage) and msg.step == 5 and own_rig.process.poll() is None:
+            own_rig.process.kill()
+            own_rig.process.wait(10)
+        if isinstance(msg, StateMessage) and msg.state == "needs_attention":
+            own_rig.process = spawn_rig(own_rig.host, own_rig.side_port)  # the fixture stops this one
+            commands.put(CommandName.reset, by="test")
+
+    log.on_message = on_message
+    summary = run_in_thread(lambda: runner.run_scrape(params, sink=log, commands=commands, robot_entry=own_rig.entry()))
+    assert summary["state"] == "succeeded", summary["reason"]
+    assert summary["passes_done"] == 1 and summary["per_pass"][0]["resumed_after_reset"] is True
+    kinds = [e["kind"] for e in summary["events"]]
+    assert kinds.count("robot_unreachable") == 1 and kinds.count("reset") == 1
+    assert log.states().count("needs_attention") == 1
 
 
 def test_without_a_side_channel_the_powder_is_not_measured(rig: Rig) -> None:
@@ -185,3 +219,27 @@ def test_without_a_side_channel_the_powder_is_not_measured(rig: Rig) -> None:
     assert summary["powder_measured"] is False and summary["powder_recovered"] is None
     assert "powder not measured" in summary["reason"]
     assert summary["target_met"] is None
+
+
+def test_a_dry_run_scrapes_the_air_above_the_vial(rig: Rig) -> None:
+    # The first test of a new cell: every motion of a run, lifted 10 cm; the blade never meets glass.
+    params = ScrapeParams(policy="scripted", regions=24, passes=1, only_regions=[0], robot="rig")
+    channel = RigChannel(rig.host, rig.side_port)
+    tips: list[np.ndarray] = []
+    log = Recorder()
+
+    def on_message(msg: Message) -> None:
+        if isinstance(msg, TelemetryMessage) and msg.step % 5 == 0:
+            tips.append(np.asarray(channel.request("probe")["tip"]))
+
+    log.on_message = on_message
+    try:
+        entry = rig.entry(dry_run_height_m=0.1)
+        summary = run_in_thread(lambda: runner.run_scrape(params, sink=log, robot_entry=entry))
+    finally:
+        channel.close()
+    assert summary["state"] == "succeeded", summary["reason"]
+    (only,) = summary["per_pass"]
+    assert not only["reached_goal"] and only["contact_ratio"] == 0.0 and only["peak_force_n"] < 1.0
+    rim = params.vial.floor_thickness + params.vial.height
+    assert len(tips) >= 5 and min(tip[2] for tip in tips) > rim + 0.03, "the blade went down into the vial"

@@ -6,11 +6,24 @@ import { fill, fmtDuration, fmtNumber, fmtPercent, h, throttle } from "../dom.js
 import { lineChart, powderMap } from "../chart.js";
 import { freezeLive, liveValue, Stream, streamBadge } from "../live.js";
 import { loadMessageSchema, onMessages, replayMessages } from "../messages.js";
-import { eventLog, filesList, jobActions, jobHeader, startingNotice, startingWatch } from "../widgets.js";
+import { eventLog, filesList, jobActions, jobHeader, powderText, powderUnmeasured, startingNotice, startingWatch } from "../widgets.js";
 import { viewersCard } from "./viewers.js";
 
 const MAX_POINTS = 1500; // telemetry frames kept for the traces (a full 24 x 5 run has a few thousand)
 const COLORS = { fx: "#1f5fbf", fy: "#1b7a3a", fz: "#b3261e", limit: "#6b1fa3", z: "#1f5fbf", rim: "#6d6d6d" };
+
+/** Why a run waits for a person, from its reason: what the banner says and asks. */
+const WAITING_FOR = {
+  stuck: { title: "The scraper is stuck: the run is waiting for you", todo: "Free the scraper by hand and check that the vial stands upright in its rack." },
+  unreachable: { title: "The robot does not answer: the run is waiting for you", todo: "Check the arm's network cable and its control box; once the arm answers, Reset reconnects to it." },
+  fault: { title: "The arm stopped itself: the run is waiting for you", todo: "Look at the arm and clear what it met (its lights and Desk say why it stopped)." },
+};
+
+function waitingKind(reason) {
+  if (reason.includes("robot unreachable") || reason.includes("rig unreachable")) return "unreachable";
+  if (reason.startsWith("the arm stopped")) return "fault";
+  return "stuck";
+}
 
 export async function scrapePage(root, job) {
   let stream = null; // opened once the page is drawn; any handler may end it
@@ -32,7 +45,7 @@ export async function scrapePage(root, job) {
       "ol",
       { class: "banner-steps" },
       h("li", {}, "Go to the robot. It holds still while it waits."),
-      h("li", {}, "Free the scraper by hand and check that the vial stands upright in its rack."),
+      h("li", { "data-testid": "banner-what-to-do" }, "Free the scraper by hand and check that the vial stands upright in its rack."),
       h("li", {}, h("strong", {}, "Reset"), ": the robot re-homes and repeats the interrupted pass. Or ", h("strong", {}, "Abort"), " to end the run."),
     ),
     h("p", { class: "meta" }, "Stuck since ", waitingSince.el),
@@ -184,6 +197,9 @@ export async function scrapePage(root, job) {
     (waiting ? banner.querySelector(".banner-actions") : actionsHome).append(actions.el);
     if (waiting) {
       reason.textContent = next.progress?.run_reason || "The run stopped and waits for an operator.";
+      const why = WAITING_FOR[waitingKind(reason.textContent)];
+      banner.querySelector("#stuck-title").textContent = why.title;
+      banner.querySelector("[data-testid=banner-what-to-do]").textContent = why.todo;
       if (!waitingSince.el.dataset.at) waitingSince.set("", next.progress?.t);
     } else waitingSince.el.dataset.at = "";
     if (TERMINAL.has(next.state)) finished(next);
@@ -192,7 +208,8 @@ export async function scrapePage(root, job) {
   function finished(next) {
     stream?.end();
     status.update("ended");
-    if (next.result?.powder_recovered !== undefined) powder.set(fmtPercent(next.result.powder_recovered));
+    if (next.result?.powder_recovered !== undefined) powder.set(powderText(next.result));
+    if (powderUnmeasured(next.result) && powderBox.contains(powderNote)) powderNote.textContent = "No powder map: this robot cannot measure the powder (powder not measured).";
     freezeLive(root);
     showResult(resultCard, next);
     events.refresh();
@@ -234,6 +251,11 @@ export async function scrapePage(root, job) {
   };
 }
 
+function targetWords(r) {
+  if (powderUnmeasured(r)) return "not judged (powder not measured)";
+  return r.target_met ? "met" : "not met";
+}
+
 function showResult(card, job) {
   const r = job.result;
   card.hidden = false;
@@ -241,6 +263,7 @@ function showResult(card, job) {
     fill(card, h("h2", { id: "result-title" }, "Result"), h("p", {}, `The run ended ${job.state}: ${job.exit_reason || "no reason recorded"}.`));
     return;
   }
+  const unmeasured = powderUnmeasured(r);
   fill(
     card,
     h("h2", { id: "result-title" }, "Result"),
@@ -248,8 +271,8 @@ function showResult(card, job) {
       "dl",
       { class: "stats row" },
       h("dt", {}, "Outcome"), h("dd", {}, `${r.state}: ${r.reason}`),
-      h("dt", {}, "Powder recovered"), h("dd", { "data-testid": "result-powder" }, fmtPercent(r.powder_recovered)),
-      Number.isFinite(r.powder_target) ? [h("dt", {}, "Powder target"), h("dd", { "data-testid": "result-target" }, `${fmtPercent(r.powder_target, 0)}: ${r.target_met ? "met" : "not met"}`)] : null,
+      h("dt", {}, "Powder recovered"), h("dd", { "data-testid": "result-powder" }, powderText(r)),
+      Number.isFinite(r.powder_target) ? [h("dt", {}, "Powder target"), h("dd", { "data-testid": "result-target" }, `${fmtPercent(r.powder_target, 0)}: ${targetWords(r)}`)] : null,
       h("dt", {}, "Passes"), h("dd", {}, `${r.passes_done} done, ${r.passes_reached_goal} reached the bottom${r.passes_cut ? `, ${r.passes_cut} cut by the force limit` : ""}`),
       h("dt", {}, "Regions"), h("dd", {}, `${(r.regions_scraped || []).length} scraped${r.regions_skipped?.length ? `, ${r.regions_skipped.length} skipped` : ""}`),
       h("dt", {}, "Duration"), h("dd", {}, `${fmtDuration(r.duration_s)} (${fmtNumber(r.sim_time_s, 1)} s simulated)`),
@@ -263,7 +286,7 @@ function showResult(card, job) {
             "table",
             { class: "files" },
             h("thead", {}, h("tr", {}, ["Region", "Passes", "Reached bottom", "Powder removed"].map((c) => h("th", { scope: "col" }, c)))),
-            h("tbody", {}, r.per_region.map((row) => h("tr", {}, h("td", {}, row.region + 1), h("td", {}, row.passes), h("td", {}, row.reached_goal), h("td", {}, fmtPercent(row.powder_removed))))),
+            h("tbody", {}, r.per_region.map((row) => h("tr", {}, h("td", {}, row.region + 1), h("td", {}, row.passes), h("td", {}, row.reached_goal), h("td", {}, unmeasured ? "not measured" : fmtPercent(row.powder_removed))))),
           ),
         )
       : null,

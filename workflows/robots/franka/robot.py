@@ -21,7 +21,8 @@ external wrench, with this pass's bias removed) that replaces the step's motion 
 ``backstop_retreat_m`` the moment |Fz| passes ``backstop_force_n``, whatever Python is doing. Above
 both, libfranka's collision thresholds (``collision_force_n``) stop the arm with a reflex: that, and
 every other control error, raises :class:`~workflows.robots.interface.RobotFault` (the run asks for
-an operator); a lost connection raises :class:`~workflows.robots.interface.RobotUnreachable`.
+an operator); a lost connection raises :class:`~workflows.robots.interface.RobotUnreachable`, and
+the operator's reset (``rehome``) connects again, so that an arm that is back can finish the run.
 
 The force source (:class:`WrenchSource`): ``external_wrench`` reads libfranka's ``O_F_ext_hat_K``
 (estimated from the joint torques; its free-space bias is removed at the start of each pass);
@@ -200,16 +201,39 @@ class FrankaScrapingRobot:
         self._initial: np.ndarray | None = None
         self._powder: np.ndarray | None = None
         self._jammed = False
+        self._set_up(robot)
+        self._identity = franky.Affine()
+
+    def _set_up(self, robot: franky.Robot) -> None:
+        """What the run needs of a connection: collision thresholds, the blade tip as the end effector."""
+        config = self.config
         with franky_errors("configuring the arm"):
             robot.relative_dynamics_factor = 1.0  # each motion gives its own (moves and steps differ)
             robot.set_collision_behavior([config.collision_torque_nm] * 7, [config.collision_force_n] * 6)
-            tcp = config.tcp_offset or (0.0, 0.0, spec.scraper.length)
+            tcp = config.tcp_offset or (0.0, 0.0, self.spec.scraper.length)
             ne_t_ee = np.eye(4)
             ne_t_ee[:3, 3] = tcp
             robot.set_ee(ne_t_ee.flatten(order="F").tolist())
             self._f_t_ee = robot.state.F_T_NE * franky.Affine(list(tcp))
             self._model = robot.model
-        self._identity = franky.Affine()
+
+    def _reconnect(self) -> None:
+        """A new connection to the same arm (after the old one was lost), set up as the first was.
+
+        libfranka serves one client at a time and a lost connection never comes back, so the old
+        ``franky.Robot`` is dropped for a new one; the rig's side channel reconnects on its next request.
+        Raises :class:`RobotUnreachable` while the arm is still gone.
+        """
+        robot, gripper = connect_franka(self.config)
+        self.robot = robot
+        if self.gripper is not None:
+            self.gripper = gripper
+        if isinstance(self.wrench_source, ExternalWrench):
+            self.wrench_source.robot = robot
+        if self.rig is not None:
+            self.rig.close()  # a socket to a rig process that died answers nothing: connect anew
+        self._set_up(robot)
+        logger.info("reconnected to the arm at %s", self.config.address)
 
     # -- frames ---------------------------------------------------------------------------------
     @property
@@ -227,8 +251,10 @@ class FrankaScrapingRobot:
         return _rz(yaw) @ TOOL_DOWN
 
     def _task_origin(self) -> np.ndarray:
-        """Where the task frame's origin (the simulation's world origin) lies in the base frame."""
-        return np.asarray(self.config.vial_floor_centre) - self._task_rotation @ floor_centre(self.spec.vial)
+        """Where the task frame's origin (the simulation's world origin) lies in the base frame (lifted
+        by ``dry_run_height_m`` in a dry run: the arm then scrapes the air above the vial)."""
+        origin = np.asarray(self.config.vial_floor_centre) - self._task_rotation @ floor_centre(self.spec.vial)
+        return origin + np.array([0.0, 0.0, self.config.dry_run_height_m])
 
     def to_task(self, point: np.ndarray) -> np.ndarray:
         return self._task_rotation.T @ (np.asarray(point) - self._task_origin())
@@ -482,9 +508,19 @@ class FrankaScrapingRobot:
             self.robot.move(hold, asynchronous=True)
 
     def rehome(self) -> None:
-        """Clear the arm's errors (after the operator freed the tool), lift out of the vial, go home."""
-        with franky_errors("recovering from errors"):
-            self.robot.recover_from_errors()
+        """Clear the arm's errors (after the operator freed the tool), lift out of the vial, go home.
+
+        After a lost connection (the arm or its control box restarted, a cable replugged), connect
+        again first; an arm still gone raises :class:`RobotUnreachable` (the run asks again).
+        """
+        try:
+            with franky_errors("recovering from errors"):
+                self.robot.recover_from_errors()
+        except RobotUnreachable as lost:
+            logger.info("re-homing: the connection is lost (%s): connecting again", lost)
+            self._reconnect()
+            with franky_errors("recovering from errors"):
+                self.robot.recover_from_errors()
         self._lift_out("re-homing")
         self._move_joints(self._home, "re-homing")
 
@@ -583,6 +619,16 @@ def _matrix_to_quaternion(m: np.ndarray) -> np.ndarray:
     return np.array([x, y, z, w])
 
 
+def connect_franka(config: FrankaConfig) -> tuple[franky.Robot, franky.Gripper | None]:
+    """A connection to the arm (errors cleared) and, when it has one, to its gripper."""
+    realtime = franky.RealtimeConfig.Enforce if config.realtime is Realtime.enforce else franky.RealtimeConfig.Ignore
+    with franky_errors(f"connecting to {config.address}"):
+        robot = franky.Robot(config.address, realtime_config=realtime)
+        robot.recover_from_errors()
+        gripper = franky.Gripper(config.address) if config.gripper else None
+    return robot, gripper
+
+
 def open_franka_robot(
     config: FrankaConfig,
     spec: TaskSpec,
@@ -596,11 +642,7 @@ def open_franka_robot(
     without it, ``ft_sensor`` reads the simulated rig's sensor. Close the robot (or use it as a
     context manager) when the run is done.
     """
-    realtime = franky.RealtimeConfig.Enforce if config.realtime is Realtime.enforce else franky.RealtimeConfig.Ignore
-    with franky_errors(f"connecting to {config.address}"):
-        robot = franky.Robot(config.address, realtime_config=realtime)
-        robot.recover_from_errors()
-        gripper = franky.Gripper(config.address) if config.gripper else None
+    robot, gripper = connect_franka(config)
     address = config.side_channel_address
     rig = RigChannel(*address, timeout_s=config.step_timeout_s) if address is not None else None
     source: WrenchSource | None = None
@@ -625,6 +667,7 @@ __all__ = [
     "RigTurntable",
     "Turntable",
     "WrenchSource",
+    "connect_franka",
     "franky_errors",
     "open_franka_robot",
 ]
