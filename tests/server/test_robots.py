@@ -330,7 +330,11 @@ def test_a_queued_job_does_not_start_on_a_robot_configured_otherwise_since(
         assert wait_group_gone(pid)
         with socket.create_server(("127.0.0.1", 0)) as elsewhere:
             moved = robots_file(tmp_path / "moved.yml", elsewhere.getsockname()[1])
-            with gated_service(make_settings(robot_settings.data_dir, robots=str(moved))) as api:
+            # The same store (on PostgreSQL, make_settings would make a fresh database).
+            restarted = make_settings(
+                robot_settings.data_dir, robots=str(moved), database_url=robot_settings.database_url
+            )
+            with gated_service(restarted) as api:
                 refused = api.wait(second["id"], "failed", timeout=30)
                 assert "robot panda-2 is not as it was when this job was submitted" in refused["exit_reason"]
                 assert "its address is now" in refused["exit_reason"]
