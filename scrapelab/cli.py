@@ -442,6 +442,13 @@ def build_parser() -> argparse.ArgumentParser:
     rig.add_argument("--powder", choices=[p.value for p in PowderProfile], help="powder profile (default full)")
     rig.add_argument("--free-vial", action="store_true", help="vial free on the bench instead of in its rack")
     rig.add_argument("--realtime", type=float, default=1.0, help="speed cap, x real time (0: as fast as it can)")
+    rig.add_argument(
+        "--tool",
+        choices=["flange", "gripper"],
+        default="flange",
+        help="flange: scraper bolted to the hand (default); gripper: standing in its holder, for the Franka Hand",
+    )
+    rig.add_argument("--holder", help="the holder's place (the blade tip's, base frame) as x,y,z in m")
     rig.set_defaults(func=_franka_sim)
 
     srv = sub.add_parser("serve", help="start the supervision service (REST API, dashboard, job runner)")
@@ -474,6 +481,8 @@ def _franka_sim(args: argparse.Namespace) -> int:
         scraper=json.loads(args.scraper) if args.scraper else {},
         powder=PowderSpec(profile=PowderProfile(args.powder)) if args.powder else PowderSpec(),
         realtime=args.realtime,
+        tool=args.tool,
+        **({"holder_position": tuple(float(v) for v in args.holder.split(","))} if args.holder else {}),
     )
     rig = ScrapingRig(spec)
     rig.on_ready = lambda: print(

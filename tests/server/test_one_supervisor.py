@@ -213,7 +213,10 @@ def test_two_services_on_one_store_run_every_job_exactly_once(tmp_path: Path) ->
         def submit(index: int) -> str:
             service = (first, second)[index % 2]
             response = httpx.post(
-                f"{service.url}/api/jobs", json={"kind": "scrape", "params": ONE_PASS}, headers=auth("operator")
+                f"{service.url}/api/jobs",
+                json={"kind": "scrape", "params": ONE_PASS},
+                headers=auth("operator"),
+                timeout=30,  # 50 writes at once to one SQLite store, on a small machine
             )
             assert response.status_code == 201, response.text
             return str(response.json()["id"])

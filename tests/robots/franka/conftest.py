@@ -68,3 +68,10 @@ def own_rig() -> Iterator[Rig]:
     started = start_rig()
     yield started
     _stop(started)
+
+
+def start_gripper_rig() -> Rig:
+    """A rig whose scraper stands in its holder, for the Franka Hand to take (``--tool gripper``)."""
+    host = f"127.{random.randint(64, 250)}.{random.randint(1, 250)}.{random.randint(1, 250)}"
+    port = _free_port(host)
+    return Rig(spawn_rig(host, port, ["--tool", "gripper"]), host, port)

@@ -14,6 +14,9 @@ Requests (``{"cmd": ...}``) and their replies:
   the vial's powder), the vial's tilt (rad) and the blade's normal force on the wall (N).
 - ``wrench``: ``{"force", "torque"}``, the contact wrench on the scraper at the flange, base frame
   (what a flange force-torque sensor reads; ``ft_sensor`` runs use it).
+- ``tool``: ``{"position", "tip", "tcp", "held", "width", "holder"}``, the scraper body's origin and
+  blade tip, the hand's TCP (base frame, m), whether the hand holds the scraper (the grip weld of
+  ``rig.py``'s grasp model; always with the flange mount), the gripper's width and the holder's place.
 - ``rotate`` (``angle``, rad): the rig's turntable turns the vial.
 - ``jam`` / ``unjam``: wedge the scraper in the vial so that no motion moves it / free it.
 

@@ -20,6 +20,24 @@ What the rig adds to franky-sim, and why:
   the blade tip's path in the vial's frame while the blade presses on the wall with at least
   ``powder.contact_threshold``.
 - A jam: a weld of the scraper to the world, so that no motion moves it (``jam``/``unjam``).
+
+The tool (``RigSpec.tool``): ``flange`` bolts the scraper to the hand (a child body of it, as in
+``tool_mount: flange``); ``gripper`` stands it, a free body, in its holder at ``holder_position``
+(the blade tip's place, tool pointing down), for ``tool_mount: gripper`` runs that take it with the
+Franka Hand over franky-sim's gripper protocol (``franky.Gripper``). The holder is physical: a floor
+the tip rests on and two bores (round the blade and, higher, round the handle) that keep it upright.
+
+The grasp model (``gripper``): the fingers are franky-sim's, physical slide joints that a
+``Gripper.move``/``grasp`` drives (its PD on the finger joints, capped at the command's force), and
+they really close on the handle: the gripper's measured width stops at the handle's diameter and
+franky's ``grasp`` succeeds or fails on that width. franky-sim's finger PD, though, targets the
+commanded width itself, so fingers stopped on a handle of that width squeeze it with next to no
+force, and two soft pads with point contacts would let a 16 cm lever slip under scraping loads. So
+while the fingers hold the handle (closing: the commanded width at most the handle's diameter plus
+1 mm; closed on it: the measured width within 1.5 mm of it; the handle's axis between the pads), the
+rig welds the scraper to the hand where it is, a rigid grip; commanding the fingers open
+(``Gripper.move`` wider) releases the weld and the scraper is a free body again, which gravity
+settles in the holder. The ``tool`` request reports the scraper's pose and whether it is held.
 """
 
 from __future__ import annotations
@@ -40,7 +58,7 @@ from pydantic import BaseModel, ConfigDict, Field
 from workflows.envs.config import PowderSpec, ScraperSpec, VialSpec
 from workflows.envs.powder import PowderMap
 from workflows.robots.franka.channel import serve_channel
-from workflows.robots.franka.config import HOME_JOINTS, Coordinate
+from workflows.robots.franka.config import HOME_JOINTS, Coordinate, ToolMount
 
 HAND_TCP = 0.1034  # m: the Franka Hand's TCP along the hand's z axis (franky-sim's, libfranka's default)
 _POWDER_EVERY = 5  # physics ticks (1 ms) between powder sweeps: a 2.5 mm step is swept in 8 pieces
@@ -53,6 +71,9 @@ _WALL_NORMAL_MAX_Z = 0.7
 # the real arm's joint controller and the pybullet servo of the simulation do.
 _JOINT_DAMPING = (150.0, 150.0, 120.0, 120.0, 45.0, 45.0, 45.0)
 _GLASS = {"solref": "0.002 1", "solimp": "0.95 0.99 0.0005"}
+_GRIP_CLOSING = 0.001  # m: a commanded width at most the handle's diameter plus this closes on it
+_GRIP_ON_HANDLE = 0.0015  # m: measured width within this of the handle's diameter: the fingers are on it
+_PAD_REACH = 0.009  # m: the handle's axis within this of the pads' centre (hand x and z): between them
 
 
 class RigSpec(BaseModel):
@@ -70,6 +91,10 @@ class RigSpec(BaseModel):
     vial_floor_centre: tuple[Coordinate, Coordinate, Coordinate] = (0.5, 0.0, 0.0015)
     vial_yaw: float = math.pi / 2
     holder_position: tuple[Coordinate, Coordinate, Coordinate] = (0.45, -0.25, 0.12)
+    tool: Annotated[
+        ToolMount,
+        Field(description="flange: the scraper bolted to the hand; gripper: a free body standing in its holder."),
+    ] = ToolMount.flange
     home_joints: tuple[float, float, float, float, float, float, float] = HOME_JOINTS
     realtime: Annotated[
         float, Field(ge=0.0, le=10.0, description="Speed cap as a multiple of real time (0: as fast as it can).")
@@ -126,9 +151,15 @@ class ScrapingRig:
     def _build_scene(self) -> None:
         spec = self.spec
         hand = next(b for b in self.sim.worldbody.iter("body") if b.get("name") == "robot0_hand")
-        scraper = ET.SubElement(hand, "body", name="scraper", pos="0 0 0")
         s = spec.scraper
         handle_top, blade_top, tip = HAND_TCP - 0.03, HAND_TCP + s.length - s.blade_length, HAND_TCP + s.length
+        if spec.tool is ToolMount.gripper:
+            # Standing in its holder, tool down (its frame is the hand's when held: z down, y reversed).
+            standing = np.asarray(spec.holder_position) + np.array([0.0, 0.0, tip + 0.0005])
+            scraper = ET.SubElement(self.sim.worldbody, "body", name="scraper", pos=_fmt(standing), quat="0 1 0 0")
+            ET.SubElement(scraper, "freejoint", name="scraper_free")
+        else:
+            scraper = ET.SubElement(hand, "body", name="scraper", pos="0 0 0")
         ET.SubElement(
             scraper,
             "geom",
@@ -213,6 +244,8 @@ class ScrapingRig:
                     rgba="0.35 0.35 0.4 1",
                 )
         holder = ET.SubElement(self.sim.worldbody, "body", name="scraper_holder", pos=_fmt(spec.holder_position))
+        if spec.tool is ToolMount.gripper:
+            self._build_holder(holder)
         ET.SubElement(
             holder,
             "geom",
@@ -226,6 +259,35 @@ class ScrapingRig:
         equality = self.sim.scene.find("equality")
         assert equality is not None
         ET.SubElement(equality, "weld", name="jam", body1="scraper", active="false", solref="0.002 1")
+        ET.SubElement(equality, "weld", name="grip", body1="scraper", body2="robot0_hand", active="false")
+
+    def _build_holder(self, holder: ET.Element) -> None:
+        """The holder's collision geometry (its body's origin is the blade tip's place): a floor the tip
+        stands on, a bore round the blade and one round the handle's lower end, 8 walls each."""
+        s = self.spec.scraper
+        ET.SubElement(holder, "geom", name="holder_floor", type="box", size="0.012 0.012 0.003", pos="0 0 -0.003")
+        handle_low = s.blade_length  # the handle's lower end above the tip
+        bores = (
+            (math.hypot(s.blade_width, s.blade_thickness) / 2 + 0.002, 0.0, 0.03),
+            (s.handle_radius + 0.002, handle_low + 0.005, handle_low + 0.03),
+        )
+        for k, (radius, low, high) in enumerate(bores):
+            thick = 0.003
+            half_chord = (radius + thick) * math.tan(math.pi / 8) * 1.1
+            for j in range(8):
+                phi = 2 * math.pi * j / 8
+                ET.SubElement(
+                    holder,
+                    "geom",
+                    name=f"holder_bore{k}_{j}",
+                    type="box",
+                    size=_fmt([thick / 2, half_chord, (high - low) / 2]),
+                    pos=_fmt(
+                        [(radius + thick / 2) * math.cos(phi), (radius + thick / 2) * math.sin(phi), (low + high) / 2]
+                    ),
+                    euler=_fmt([0, 0, phi]),
+                    rgba="0.3 0.5 0.3 0.5",
+                )
 
     # -- running ----------------------------------------------------------------------------------
     def start(self) -> SimulationServer:
@@ -241,6 +303,9 @@ class ScrapingRig:
         self._vial_body = mujoco.mj_name2id(model, name.mjOBJ_BODY, "vial")
         self._flange_body = mujoco.mj_name2id(model, name.mjOBJ_BODY, "robot0_fr3_link7")
         self._jam = mujoco.mj_name2id(model, name.mjOBJ_EQUALITY, "jam")
+        self._grip = mujoco.mj_name2id(model, name.mjOBJ_EQUALITY, "grip")
+        self._hand_body = mujoco.mj_name2id(model, name.mjOBJ_BODY, "robot0_hand")
+        self._handle_geom = mujoco.mj_name2id(model, name.mjOBJ_GEOM, "scraper_handle")
         names = {g: mujoco.mj_id2name(model, name.mjOBJ_GEOM, g) or "" for g in range(model.ngeom)}
         self._wall_geoms = frozenset(g for g, geom in names.items() if geom.startswith("vial_wall"))
         robot_root = mujoco.mj_name2id(model, name.mjOBJ_BODY, "robot0_fr3_link0")
@@ -332,10 +397,70 @@ class ScrapingRig:
             if blade == self._blade_geom and other in self._wall_geoms and abs(frame[0, 2]) < _WALL_NORMAL_MAX_Z:
                 wall_force += float(f6[0])
         self.robot.wrench = np.concatenate([force, torque])
+        if self.spec.tool is ToolMount.gripper:
+            self._update_grip()
         self._wall_force = wall_force
         self._ticks += 1
         if self._ticks % _POWDER_EVERY == 0:
             self._sweep(tip.copy(), wall_force)
+
+    # -- the grasp model (tool: gripper) -------------------------------------------------------------
+    def _handle_between_pads(self) -> bool:
+        """The handle's axis passes between the fingers' pads (hand frame: near the TCP in x and z)."""
+        data = self.data
+        hand_rot = data.xmat[self._hand_body].reshape(3, 3)
+        centre = data.geom_xpos[self._handle_geom]
+        axis = data.geom_xmat[self._handle_geom].reshape(3, 3)[:, 2]
+        tcp = data.xpos[self._hand_body] + hand_rot[:, 2] * HAND_TCP
+        # The handle's axis point closest to the pads' centre, in the hand's frame.
+        along = float(np.dot(tcp - centre, axis))
+        half = float(self.model.geom_size[self._handle_geom][1])
+        point = centre + axis * max(-half, min(half, along))
+        local = hand_rot.T @ (point - tcp)
+        return abs(float(local[0])) < _PAD_REACH and abs(float(local[2])) < _PAD_REACH
+
+    def holding(self) -> bool:
+        """Whether the scraper is in the hand: always with the flange mount; the grip weld's state else."""
+        if self.spec.tool is ToolMount.flange:
+            return True
+        return bool(self.data.eq_active[self._grip])
+
+    def _update_grip(self) -> None:
+        diameter = 2 * self.spec.scraper.handle_radius
+        commanded = self.robot._hand_goal_width  # franky-sim's finger target: what the last move/grasp asked
+        closing = commanded <= diameter + _GRIP_CLOSING
+        if self.data.eq_active[self._grip]:
+            if not closing:  # the fingers open: let go
+                self.data.eq_active[self._grip] = 0
+            return
+        if closing and abs(self.robot.hand_width - diameter) < _GRIP_ON_HANDLE and self._handle_between_pads():
+            self._weld_to_hand()
+
+    def _weld_to_hand(self) -> None:
+        """Weld the scraper to the hand where it is now (no jump): the fingers hold it rigidly."""
+        data = self.data
+        eq = self.model.eq_data[self._grip]
+        hand_rot = data.xmat[self._hand_body].reshape(3, 3)
+        eq[:3] = hand_rot.T @ (data.xpos[self._scraper_body] - data.xpos[self._hand_body])  # in the hand's frame
+        eq[3:6] = 0.0
+        inverse, relative = np.zeros(4), np.zeros(4)
+        mujoco.mju_negQuat(inverse, data.xquat[self._scraper_body])
+        mujoco.mju_mulQuat(relative, inverse, data.xquat[self._hand_body])
+        eq[6:10] = relative
+        eq[10] = 1.0
+        data.eq_active[self._grip] = 1
+
+    def tool_state(self) -> dict[str, Any]:
+        data = self.data
+        hand_rot = data.xmat[self._hand_body].reshape(3, 3)
+        return {
+            "position": data.xpos[self._scraper_body].tolist(),
+            "tip": data.site_xpos[self._tip_site].tolist(),
+            "tcp": (data.xpos[self._hand_body] + hand_rot[:, 2] * HAND_TCP).tolist(),
+            "held": self.holding(),
+            "width": float(self.robot.hand_width),
+            "holder": list(self.spec.holder_position),
+        }
 
     def vial_frame(self) -> tuple[np.ndarray, np.ndarray]:
         """The vial's inner floor centre and rotation (world = base frame)."""
@@ -370,6 +495,8 @@ class ScrapingRig:
                 removed, self._removed_since_probe = self._removed_since_probe, 0.0
             tip = self.data.site_xpos[self._tip_site].tolist()
             return {"removed": removed, "tilt": self.tilt(), "wall_force": self._wall_force, "tip": tip}
+        if cmd == "tool":
+            return self.tool_state()
         if cmd == "wrench":
             wrench = self.robot.wrench
             return {"force": wrench[:3].tolist(), "torque": wrench[3:].tolist()}
