@@ -72,6 +72,7 @@ _POSTURE_GAIN = 0.05  # null-space pull towards the home joints per step, so the
 _CLEARANCE = 0.03  # m above the rim for moves between regions and to the holder
 _PRESS_MEMORY_STEPS = 5
 _CLEARANCE_MARGIN = 0.001
+_HOLDER_TOLERANCE = 0.001  # m: how close to its holder pose the blade tip is brought before grasp or release
 _LOWER, _UPPER = np.array(JOINT_LOWER) + 0.02, np.array(JOINT_UPPER) - 0.02
 
 
@@ -320,10 +321,24 @@ class FrankaScrapingRobot:
                 if time.monotonic() > deadline:
                     raise RobotUnreachable(f"robot unreachable while {doing}: the motion did not end in 120 s")
 
-    def _move_tcp(self, target: np.ndarray, doing: str) -> None:
-        with franky_errors(doing):
-            q = self._ik(target)
-        self._move_joints(q, doing)
+    def _move_tcp(self, target: np.ndarray, doing: str, settle: bool = False) -> None:
+        """The blade tip to ``target``; with ``settle``, also until it is there within 1 mm (a joint
+        motion ends on its trajectory's clock, and an arm that lags it is still on its way): for the
+        tool holder, whose bores leave the scraper a couple of millimetres."""
+        for _ in range(3 if settle else 1):
+            with franky_errors(doing):
+                q = self._ik(target)
+            self._move_joints(q, doing)
+            if not settle:
+                return
+            with franky_errors(doing):
+                for _ in range(25):  # up to 1 s of robot time for the arm to catch up
+                    if np.linalg.norm(self._tcp() - target) < _HOLDER_TOLERANCE:
+                        return
+                    self._wait_robot_time(0.04, doing)
+        logger.warning(
+            "%s: the blade tip stopped %.1f mm from its place", doing, 1e3 * np.linalg.norm(self._tcp() - target)
+        )
 
     def _lift_out(self, doing: str) -> None:
         """Straight up above the rim, when the blade is in or near the vial."""
@@ -359,7 +374,7 @@ class FrankaScrapingRobot:
         with franky_errors(doing):
             if grasp:
                 self.gripper.move(0.04, 0.05)
-        self._move_tcp(place, doing)
+        self._move_tcp(place, doing, settle=True)
         with franky_errors(doing):
             if grasp:
                 width = 2 * self.spec.scraper.handle_radius
