@@ -21,14 +21,13 @@ import argparse
 import json
 import os
 import platform
-import random
 import time
 
 import franky
 import numpy as np
 
 from workflows.robots.franka import make_scraping_robot
-from workflows.robots.franka.launch import spawn_rig, stop_rig
+from workflows.robots.franka.launch import start_loopback_rig, stop_rig
 from workflows.scraping.params import ScrapeParams
 
 
@@ -48,15 +47,8 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--steps", type=int, default=300, help="control steps per loop")
     args = parser.parse_args()
-    host = f"127.{random.randint(64, 250)}.{random.randint(1, 250)}.{random.randint(1, 250)}"
-    port = random.randint(20000, 30000)
-    rig = spawn_rig(host, port)
-    entry = {
-        "name": "rig",
-        "kind": "franka",
-        "address": host,
-        "config": {"realtime": "ignore", "tool_mount": "flange", "gripper": False, "side_channel": f"{host}:{port}"},
-    }
+    loopback = start_loopback_rig()
+    rig, entry = loopback.process, loopback.entry()
     try:
         robot = make_scraping_robot(ScrapeParams(policy="scripted"), entry)
         robot.take_tool()

@@ -14,12 +14,11 @@ import argparse
 import json
 import os
 import platform
-import random
 from typing import Any
 
 import torch
 
-from workflows.robots.franka.launch import spawn_rig, stop_rig
+from workflows.robots.franka.launch import start_loopback_rig, stop_rig
 from workflows.scraping.params import ScrapeParams
 from workflows.scraping.runner import run_scrape
 
@@ -59,15 +58,8 @@ def main() -> None:
     }
     if not args.skip_pybullet:
         report["pybullet"] = _figures(run_scrape(ScrapeParams(**common)))
-    host = f"127.{random.randint(64, 250)}.{random.randint(1, 250)}.{random.randint(1, 250)}"
-    port = random.randint(20000, 30000)
-    rig = spawn_rig(host, port)
-    entry = {
-        "name": "rig",
-        "kind": "franka",
-        "address": host,
-        "config": {"realtime": "ignore", "tool_mount": "flange", "gripper": False, "side_channel": f"{host}:{port}"},
-    }
+    loopback = start_loopback_rig()
+    rig, entry = loopback.process, loopback.entry()
     try:
         report["franka_rig"] = _figures(run_scrape(ScrapeParams(**common, robot="rig"), robot_entry=entry))
     finally:

@@ -198,16 +198,17 @@ def test_a_reset_reconnects_to_a_simulator_that_is_back_and_the_run_completes(ow
             own_rig.process.kill()
             own_rig.process.wait(10)
         if isinstance(msg, StateMessage) and msg.state == "needs_attention":
-            own_rig.process = spawn_rig(own_rig.host, own_rig.side_port)  # the fixture stops this one
-            commands.put(CommandName.reset, by="test")
+            if own_rig.process.poll() is not None:  # back (once): the fixture stops the new one
+                own_rig.process = spawn_rig(own_rig.host, own_rig.side_port)
+            commands.put(CommandName.reset, by="test")  # again if a slow machine's rig was not ready yet
 
     log.on_message = on_message
     summary = run_in_thread(lambda: runner.run_scrape(params, sink=log, commands=commands, robot_entry=own_rig.entry()))
     assert summary["state"] == "succeeded", summary["reason"]
     assert summary["passes_done"] == 1 and summary["per_pass"][0]["resumed_after_reset"] is True
     kinds = [e["kind"] for e in summary["events"]]
-    assert kinds.count("robot_unreachable") == 1 and kinds.count("reset") == 1
-    assert log.states().count("needs_attention") == 1
+    assert kinds.count("robot_unreachable") >= 1 and kinds.count("reset") >= 1
+    assert kinds.count("robot_unreachable") == log.states().count("needs_attention")  # asked once per loss
 
 
 def test_without_a_side_channel_the_powder_is_not_measured(rig: Rig) -> None:

@@ -4,9 +4,13 @@ benchmarks: it returns once the rig listens (libfranka's ports and the side chan
 from __future__ import annotations
 
 import json
+import random
+import socket
 import subprocess
 import sys
 from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
 
 
 def spawn_rig(host: str, side_port: int, extra: Sequence[str] = ()) -> subprocess.Popen[str]:
@@ -34,3 +38,32 @@ def stop_rig(process: subprocess.Popen[str], timeout_s: float = 10.0) -> None:
         except subprocess.TimeoutExpired:
             process.kill()
             process.wait(timeout_s)
+
+
+@dataclass
+class LoopbackRig:
+    """A rig process on a loopback address of its own (libfranka's ports, 1337 and 1338, are fixed:
+    each rig needs its own address, so several may run at once)."""
+
+    process: subprocess.Popen[str]
+    host: str
+    side_port: int
+
+    def entry(self, **config: Any) -> dict[str, Any]:
+        """The robot entry the service would give a worker for this rig (``config`` over its defaults)."""
+        base = {
+            "realtime": "ignore",
+            "tool_mount": "flange",
+            "gripper": False,
+            "side_channel": f"{self.host}:{self.side_port}",
+        }
+        return {"name": "rig", "kind": "franka", "address": self.host, "port": 1337, "config": {**base, **config}}
+
+
+def start_loopback_rig(extra: Sequence[str] = ()) -> LoopbackRig:
+    """A rig on a random 127.x.y.z address, its side channel on a free port there."""
+    host = f"127.{random.randint(64, 250)}.{random.randint(1, 250)}.{random.randint(1, 250)}"
+    with socket.socket() as sock:
+        sock.bind((host, 0))
+        port = int(sock.getsockname()[1])
+    return LoopbackRig(spawn_rig(host, port, extra), host, port)
