@@ -192,3 +192,14 @@ def serving(service_settings: Settings, executor: Executor | None = None) -> Ite
         server.should_exit = True
         thread.join(timeout=30)
         kill_leftover_workers(service_settings)
+
+
+def wait_for(check: Any, timeout: float = 60.0, what: str = "") -> Any:
+    """Poll ``check`` until it returns something true (returned), or fail saying ``what`` was awaited."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        value = check()
+        if value:
+            return value
+        time.sleep(0.1)
+    raise AssertionError(f"timed out waiting for {what or check}")

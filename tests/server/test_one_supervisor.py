@@ -30,6 +30,7 @@ from tests.server.conftest import (
     running_service,
     serving,
     test_database_url,
+    wait_for,
     wait_group_gone,
     worker_pid,
 )
@@ -45,16 +46,6 @@ def _kinds(events: list[dict[str, Any]]) -> list[str]:
 
 def _ends(events: list[dict[str, Any]]) -> list[str]:
     return [e["data"]["to"] for e in events if e["kind"] == "state" and e["data"]["to"] in TERMINAL]
-
-
-def _wait_for(check: Any, timeout: float = 60.0, what: str = "") -> Any:
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        value = check()
-        if value:
-            return value
-        time.sleep(0.1)
-    raise AssertionError(f"timed out waiting for {what or check}")
 
 
 # -- 1. a failed commit loses nothing --------------------------------------------------------------
@@ -96,7 +87,7 @@ def test_a_job_that_ends_while_the_disk_is_full_is_finished_once_space_is_back(t
                 pid = worker_pid(job, settings)
                 filler = fill(small)
                 os.kill(pid, signal.SIGKILL)  # the worker dies while nothing can be written
-                degraded = _wait_for(
+                degraded = wait_for(
                     lambda: (h := api.client.get("/api/health").json())["status"] == "degraded" and h,
                     what="health to say degraded",
                 )
@@ -109,7 +100,7 @@ def test_a_job_that_ends_while_the_disk_is_full_is_finished_once_space_is_back(t
                 done = api.wait(job["id"], "failed", timeout=30)
                 assert "killed by SIGKILL" in done["exit_reason"], done["exit_reason"]
                 assert _ends(api.events(job["id"])) == ["failed"]
-                health = _wait_for(lambda: (h := api.client.get("/api/health").json())["status"] == "ok" and h)
+                health = wait_for(lambda: (h := api.client.get("/api/health").json())["status"] == "ok" and h)
                 assert health["running_jobs"] == 0
                 # the freed slot runs the next job, and only after the dead one was recorded
                 assert api.wait(api.submit("scrape", ONE_PASS)["id"], "succeeded")
@@ -150,7 +141,7 @@ def test_commits_that_fail_are_retried_and_the_worker_record_stays_the_truth(set
         job = api.submit("scrape", SMALL_SCRAPE)
         api.wait(job["id"], "running", until=lambda j: j["heartbeat_at"] is not None)
         flaky.failing.set()
-        _wait_for(lambda: not worker_alive(job, settings), timeout=90, what="the run to end")
+        wait_for(lambda: not worker_alive(job, settings), timeout=90, what="the run to end")
         time.sleep(0.5)
         assert flaky.refused > 0
         assert api.job(job["id"])["state"] == "running"
@@ -229,10 +220,10 @@ def test_two_services_on_one_store_run_every_job_exactly_once(tmp_path: Path) ->
             jobs = httpx.get(f"{second.url}/api/jobs", params={"limit": 100}, timeout=10).json()["items"]
             return sum(j["state"] in TERMINAL for j in jobs)
 
-        _wait_for(lambda: ended() >= 10, timeout=300, what="ten jobs to end")
+        wait_for(lambda: ended() >= 10, timeout=300, what="ten jobs to end")
         first.kill()  # the active one dies mid-way: the standby takes over its workers and queue
-        _wait_for(lambda: second.health()["supervisor"] == "active", timeout=30, what="the standby to take over")
-        _wait_for(lambda: ended() == 50, timeout=600, what="every job to end")
+        wait_for(lambda: second.health()["supervisor"] == "active", timeout=30, what="the standby to take over")
+        wait_for(lambda: ended() == 50, timeout=600, what="every job to end")
 
         for job_id in ids:
             job = httpx.get(f"{second.url}/api/jobs/{job_id}").json()
@@ -370,7 +361,7 @@ def test_abort_of_a_job_whose_worker_is_gone_ends_it_at_once(service: Api) -> No
         supervisor._lock.acquire()  # the worker dies between two of the supervisor's rounds
         try:
             os.kill(worker_pid(job, service.settings), signal.SIGKILL)
-            _wait_for(lambda: not worker_alive(job, service.settings), what="the worker to die")
+            wait_for(lambda: not worker_alive(job, service.settings), what="the worker to die")
             pending = pool.submit(service.post, job["id"], "abort")
             time.sleep(0.5)
         finally:
@@ -407,7 +398,7 @@ def test_a_killed_workers_recording_verifies_once_its_job_has_ended(service: Api
     service.wait(job["id"], "running", until=lambda j: j["progress"].get("region", 0) >= 1)
     os.killpg(worker_pid(job, service.settings), signal.SIGKILL)
     service.wait(job["id"], "failed")
-    note = _wait_for(
+    note = wait_for(
         lambda: next((e for e in service.events(job["id"]) if e["kind"] == "recording"), None),
         what="the recording's check",
     )
@@ -435,7 +426,7 @@ def test_a_standby_that_takes_over_starts_the_live_viewer_the_old_one_held(tmp_p
         assert standby["supervisor"] == "standby" and standby["rerun_viewer"] == "down"
         assert standby["status"] == "ok", standby  # by design: the active service's viewer serves live runs
         first.kill()
-        health = _wait_for(
+        health = wait_for(
             lambda: (h := second.health())["supervisor"] == "active" and h["rerun_viewer"] == "up" and h,
             timeout=60,
             what="the standby to lead, with its own viewer",
@@ -445,7 +436,7 @@ def test_a_standby_that_takes_over_starts_the_live_viewer_the_old_one_held(tmp_p
             f"{second.url}/api/jobs", json={"kind": "scrape", "params": STUCK_SCRAPE}, headers=auth("operator")
         )
         job_id = response.json()["id"]
-        live = _wait_for(
+        live = wait_for(
             lambda: (j := httpx.get(f"{second.url}/api/jobs/{job_id}").json())["state"] == "needs_attention" and j,
             timeout=90,
         )

@@ -33,7 +33,7 @@ from server.jobs.store import create_job
 from server.models import Job, RobotLease
 from server.settings import Settings
 from server.telemetry import free_port
-from tests.server.conftest import Api, auth, kill_leftover_workers, make_settings, wait_group_gone, worker_pid
+from tests.server.conftest import Api, auth, kill_leftover_workers, make_settings, wait_for, wait_group_gone, worker_pid
 
 # sh -c GATE <python> <job directory>: wait for the test to open the gate, then be the worker.
 GATE = 'while [ ! -e "$1/go" ]; do sleep 0.05; done; exec "$0" -m server.worker "$1"'
@@ -93,16 +93,6 @@ def robots_of(api: Api) -> dict[str, dict[str, Any]]:
     response = api.client.get("/api/robots")
     assert response.status_code == 200, response.text
     return {robot["name"]: robot for robot in response.json()}
-
-
-def wait_for(check: Any, timeout: float = 30.0, what: str = "") -> Any:
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        value = check()
-        if value:
-            return value
-        time.sleep(0.1)
-    raise AssertionError(f"timed out waiting for {what or check}")
 
 
 def stays_queued(api: Api, job_id: str, seconds: float = 1.5) -> dict[str, Any]:
