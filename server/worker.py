@@ -24,6 +24,8 @@ from workflows.protocols import CommandQueue
 
 logger = logging.getLogger("scrapelab.worker")
 
+LAUNCH_CONFIRM_S = 10.0  # how long a new worker waits for its launcher to record it
+
 
 def lower_priority(nice: int) -> None:
     """Below the web process: requests stay fast while jobs use every core.
@@ -54,6 +56,19 @@ def limit_threads(threads: str | None) -> None:
         torch.set_num_threads(int(threads))
 
 
+def confirmed_by_launcher(run_dir: Path, timeout: float = LAUNCH_CONFIRM_S) -> bool:
+    """Whether the service that started this worker recorded its id (``worker_id``) in the job's
+    directory, where any supervisor finds it again; waits up to ``timeout`` seconds for it."""
+    deadline = time.monotonic() + timeout
+    while True:
+        worker_id = channel.read_worker_id(run_dir)
+        if worker_id is not None and worker_id.partition(":")[0] == str(os.getpid()):
+            return True
+        if time.monotonic() > deadline:
+            return False
+        time.sleep(0.02)
+
+
 def main(argv: list[str]) -> int:
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     if len(argv) != 1:
@@ -63,6 +78,13 @@ def main(argv: list[str]) -> int:
     lower_priority(int(os.environ.get("SCRAPELAB_WORKER_NICE", "0")))
     limit_threads(os.environ.get("SCRAPELAB_TORCH_THREADS"))
     job = channel.read_job_file(run_dir)
+    if not confirmed_by_launcher(run_dir, float(os.environ.get("SCRAPELAB_LAUNCH_CONFIRM_S", LAUNCH_CONFIRM_S))):
+        # Its supervisor died between starting it and recording it: nobody would find this worker
+        # again to follow or stop it, and a stand-by may already have ended the job. It must not run.
+        reason = f"its supervisor never recorded worker {os.getpid()} (it stopped while starting it): not run"
+        logger.error("job %s: %s", job["id"], reason)
+        channel.write_exit(run_dir, {"state": "failed", "reason": reason, "result": None})
+        return 3
     channel.Heartbeat(run_dir).start()
     sink = channel.MessageWriter(run_dir)
     started = time.time()

@@ -364,6 +364,16 @@ class Supervisor:
             run_dir = Path(job.run_dir)
             link = self.executor.transport(run_dir)
             worker_id = job.worker_id or link.read_worker_id()
+            if worker_id is not None and job.worker_id is None:
+                # Its launcher stopped after starting the worker and before recording it here.
+                job.worker_id, job.executor = worker_id, self.executor.name
+                add_event(
+                    session,
+                    job,
+                    "worker_started",
+                    f"worker {worker_id} started (recorded by {self.me} on taking over: the supervisor "
+                    "that started it stopped before recording it)",
+                )
             handle = self.executor.attach(worker_id, run_dir) if worker_id else None
             if handle is not None:
                 self._handles[job.id] = handle  # followed from now on, even if this commit fails

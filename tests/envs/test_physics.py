@@ -118,3 +118,41 @@ def test_compute_reward_without_info_says_what_to_do(make_env):
     env = make_env()
     with pytest.raises(ValueError, match="copy_info_dict"):
         env.unwrapped.compute_reward(np.zeros((2, 3)), np.zeros((2, 3)), [{}, {}])
+
+
+def _wall_forces(env, push: float, steps: int) -> list[float]:
+    """|F_y| after each of ``steps`` steps pushing into the wall by ``push``, from first contact on."""
+    env.reset(seed=0)
+    info: dict = {}
+    for _ in range(60):  # onto the wall, slowly
+        _, _, _, _, info = env.step(np.array([0.0, 0.2, 0.0], dtype=np.float32))
+        if abs(info["force"][1]) > 0.3:
+            break
+    assert abs(info["force"][1]) > 0.3, "the blade never reached the wall"
+    forces = []
+    for _ in range(steps):
+        _, _, _, _, info = env.step(np.array([0.0, push, 0.0], dtype=np.float32))
+        forces.append(abs(float(info["force"][1])))
+    return forces
+
+
+def test_a_flexible_blade_builds_force_gradually_where_a_rigid_one_jumps(make_env):
+    """A rigid blade on glass: one small step into the wall is tens of newtons, and stays so. A
+    flexible blade (``scraper.blade_stiffness``): the same steps add a few newtons each, so the force
+    is what the arm's pushing has accumulated, and a light touch is a light force."""
+    rigid = _wall_forces(make_env(), push=0.1, steps=6)
+    flexible = _wall_forces(make_env(scraper={"blade_stiffness": 700.0}), push=0.1, steps=6)
+    assert min(rigid[1:]) > 10.0  # ~64 N/mm: a 0.25 mm step is ~20 N
+    assert flexible[0] < 5.0 < flexible[-1]  # it grows with the pushing
+    assert flexible[-1] > flexible[0] + 3.0
+    assert max(flexible) < max(rigid)
+
+
+def test_a_flexible_blade_holding_still_keeps_its_force(make_env):
+    env = make_env(scraper={"blade_stiffness": 700.0})
+    pushed = _wall_forces(env, push=0.3, steps=4)[-1]
+    held = []
+    for _ in range(5):
+        _, _, _, _, info = env.step(np.zeros(3, dtype=np.float32))
+        held.append(abs(float(info["force"][1])))
+    assert pushed > 2.0 and min(held) > 0.3 * pushed  # the bent blade still presses while the arm holds

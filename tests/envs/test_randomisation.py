@@ -173,6 +173,23 @@ def test_action_delay_holds_the_arm_for_the_latency(make_env):
     assert late[2] == pytest.approx(prompt[0], abs=0.0003)  # the same step, two steps later
 
 
+def test_blade_stiffness_is_drawn_per_episode(make_env):
+    """How much the blade flexes differs from scraper to scraper: the same push on the wall gives a
+    different force from episode to episode, inside what the range's two ends give."""
+
+    def wall_force(env, seed: int) -> float:
+        trace = episode(env, seed, [np.array([0.0, 1.0, 0.0], dtype=np.float32)] * 6)
+        return abs(float(trace[-1][-1]["force"][1]))
+
+    soft = wall_force(make_env(scraper={"blade_stiffness": 300.0}), 0)
+    stiff = wall_force(make_env(scraper={"blade_stiffness": 3000.0}), 0)
+    env = make_env(randomisation={"blade_stiffness": (300.0, 3000.0)})
+    drawn = [wall_force(env, seed) for seed in range(4)]
+    assert soft < stiff
+    assert np.ptp(drawn) > 0.2 * (stiff - soft)
+    assert all(0.5 * soft < f < 1.5 * stiff for f in drawn)
+
+
 def test_randomisation_is_reproducible_with_a_seed(make_env):
     actions = [np.array([0.0, 1.0, -0.2], dtype=np.float32)] * 3 + [np.array([0.0, 0.1, -0.5], dtype=np.float32)] * 5
     env = make_env(randomisation=EVERYTHING, reward={"variant": "force_band"})
@@ -238,6 +255,8 @@ def test_the_env_checkers_pass_with_everything_randomised(make_env, env_id):
         ({"force_sensor": {"bias": -1}}, "greater than or equal to 0"),
         ({"action_delay": (3, 1)}, "action_delay: low (3) is above high (1)"),
         ({"action_delay": (0, 50)}, "less than or equal to 10"),
+        ({"blade_stiffness": (2000.0, 500.0)}, "blade_stiffness: low (2000.0) is above high (500.0)"),
+        ({"blade_stiffness": (10.0, 500.0)}, "greater than or equal to 50"),
         ({"vial": {"colour": (0, 1)}}, "Extra inputs are not permitted"),
     ],
 )

@@ -196,6 +196,31 @@ def test_abort_during_a_pass_retreats_and_returns_the_tool():
     assert "retreat_skipped" not in kinds(summary) and kinds(summary)[-1] == "tool_returned"
 
 
+def _per_region_total(summary: dict) -> float:
+    return sum(r["powder_removed"] for r in summary["per_region"])
+
+
+@pytest.mark.parametrize("policy", ["scripted", "default"])
+def test_the_powder_per_region_adds_up_to_the_powder_recovered(policy):
+    """Every sweep counts: the blade's way back up along the wall (the retreat) as well as the pass."""
+    summary = run_scrape(ScrapeParams(policy=policy, regions=3, passes=2))
+    assert summary["powder_recovered"] > 0.05
+    assert _per_region_total(summary) == pytest.approx(summary["powder_recovered"], abs=1e-5)
+    assert sum(p["powder_removed"] for p in summary["per_pass"]) == pytest.approx(summary["powder_recovered"], abs=1e-5)
+
+
+def test_an_aborted_run_counts_the_powder_of_its_unfinished_pass_too():
+    commands = CommandQueue()
+
+    def sink(msg: Message) -> None:
+        if isinstance(msg, ProgressMessage) and msg.region == 1:
+            commands.put("abort", by="bob")
+
+    summary = run_scrape(ScrapeParams(regions=3, passes=2), sink=sink, commands=commands)
+    assert summary["state"] == "aborted"
+    assert _per_region_total(summary) == pytest.approx(summary["powder_recovered"], abs=1e-5)
+
+
 def test_a_free_vial_that_topples_fails_the_run_with_its_reason():
     # High friction on the bench and no force cap: the blade pushes the vial over instead of sliding it.
     params = ScrapeParams(

@@ -223,7 +223,16 @@ def test_two_services_on_one_store_run_every_job_exactly_once(tmp_path: Path) ->
         wait_for(lambda: ended() >= 10, timeout=300, what="ten jobs to end")
         first.kill()  # the active one dies mid-way: the standby takes over its workers and queue
         wait_for(lambda: second.health()["supervisor"] == "active", timeout=30, what="the standby to take over")
-        wait_for(lambda: ended() == 50, timeout=600, what="every job to end")
+        try:
+            wait_for(lambda: ended() == 50, timeout=600, what="every job to end")
+        except AssertionError:
+            jobs = httpx.get(f"{second.url}/api/jobs", params={"limit": 100}, timeout=10).json()["items"]
+            unfinished = {
+                j["id"]: (j["state"], _kinds(httpx.get(f"{second.url}/api/jobs/{j['id']}/events", timeout=10).json()))
+                for j in jobs
+                if j["state"] not in TERMINAL
+            }
+            raise AssertionError(f"jobs that never ended: {unfinished}\n{second.output()[-3000:]}") from None
 
         for job_id in ids:
             job = httpx.get(f"{second.url}/api/jobs/{job_id}").json()
@@ -329,7 +338,12 @@ def test_a_reset_and_an_abort_at_once_have_one_winner(served: tuple[str, Api]) -
     url, api = served
     job = api.submit("scrape", STUCK_SCRAPE)
     api.wait(job["id"], "needs_attention")
-    reset, abort = _at_once(url, job["id"], ["reset", "abort"])
+    pid = worker_pid(job, api.settings)
+    os.kill(pid, signal.SIGSTOP)  # the run cannot answer either one before both were asked
+    try:
+        reset, abort = _at_once(url, job["id"], ["reset", "abort"])
+    finally:
+        os.kill(pid, signal.SIGCONT)
     assert sorted([reset.status_code, abort.status_code]) == [200, 409], (reset.text, abort.text)
     winner = "succeeded" if reset.status_code == 200 else "aborted"
     done = api.wait(job["id"], winner)

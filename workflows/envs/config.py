@@ -50,6 +50,18 @@ class ScraperSpec(_Spec):
     blade_thickness: Annotated[float, Field(ge=0.0005, le=0.003, description="Thickness of the blade, m.")] = 0.001
     handle_radius: Annotated[float, Field(ge=0.002, le=0.015)] = 0.005
     mass: Annotated[float, Field(gt=0.0, le=0.5, description="Mass of the scraper, kg.")] = 0.03
+    blade_stiffness: Annotated[
+        float | None,
+        Field(
+            ge=50.0,
+            le=1.0e6,
+            description=(
+                "A flexible blade: contact stiffness of the scraper, N/m per contact point (pybullet's "
+                "contactStiffness); 700 gives about 5 N per mm pushed against the glass. None: rigid, "
+                "as the paper's simulation (the arm then presses about 64 N per mm)."
+            ),
+        ),
+    ] = None
 
     @model_validator(mode="after")
     def _blade_shorter_than_tool(self) -> Self:
@@ -209,6 +221,7 @@ Height = Annotated[float, Field(ge=0.02, le=0.15)]
 Friction = Annotated[float, Field(ge=0.0, le=2.0)]
 Mass = Annotated[float, Field(gt=0.0, le=1.0)]
 Steps = Annotated[int, Field(ge=0, le=10)]
+BladeStiffness = Annotated[float, Field(ge=50.0, le=1.0e6)]
 
 
 def _check_range(name: str, value: tuple[float, float] | None) -> None:
@@ -272,10 +285,18 @@ class DomainRandomisation(_Spec):
         tuple[Steps, Steps] | None,
         Field(description="Range of control latency, steps: an action takes effect this many steps later."),
     ] = None
+    blade_stiffness: Annotated[
+        tuple[BladeStiffness, BladeStiffness] | None,
+        Field(
+            description="Range of the blade's contact stiffness, N/m per contact point (how much the scraper "
+            "flexes; see scraper.blade_stiffness), drawn per episode."
+        ),
+    ] = None
 
     @model_validator(mode="after")
     def _ordered(self) -> Self:
         _check_range("randomisation.action_delay", self.action_delay)
+        _check_range("randomisation.blade_stiffness", self.blade_stiffness)
         return self
 
 

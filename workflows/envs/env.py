@@ -94,6 +94,7 @@ class ScrapeEnv(RobotTaskEnv):
             max_step=max_step,
             force_sensor=randomisation.force_sensor,
             action_delay=randomisation.action_delay,
+            blade_stiffness=randomisation.blade_stiffness,
         )
         task = Scrape(sim, robot, self.spec_)
         self._initial_state: int | None = None

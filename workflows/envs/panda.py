@@ -24,6 +24,7 @@ _ORIGIN = [0.0, 0.0, 0.0]
 # Against glass the position-servoed arm presses with about this many newtons per unit of action
 # into the wall (measured: 0.01 -> 1.6 N, 0.05 -> 9.6 N); controllers that regulate force use it.
 NEWTONS_PER_ACTION = 160.0
+BLADE_DAMPING = 2.0  # N s/m per contact point of a flexible blade (ScraperSpec.blade_stiffness)
 FORCE_SCALE = 10.0  # N; observed force is tanh(F / FORCE_SCALE), inside the declared bounds [-1, 1]
 
 
@@ -59,11 +60,13 @@ class PandaScraper(PyBulletRobot):
         max_step: float = 0.0025,
         force_sensor: ForceSensorRandomisation | None = None,
         action_delay: tuple[int, int] | None = None,
+        blade_stiffness: tuple[float, float] | None = None,
     ) -> None:
         self.scraper = scraper
         self.max_step = max_step
         self.force_sensor = force_sensor or ForceSensorRandomisation()
         self.action_delay_range = action_delay
+        self.blade_stiffness_range = blade_stiffness
         self.np_random = np.random.default_rng()
         self.force_bias = np.zeros(3)
         self.action_delay = 0
@@ -89,6 +92,8 @@ class PandaScraper(PyBulletRobot):
         self._lower = np.array([i[8] for i in info])
         self._upper = np.array([i[9] for i in info])
         self._fingers_closed = np.array([scraper.handle_radius] * 2)
+        if scraper.blade_stiffness is not None:
+            self.set_blade_stiffness(scraper.blade_stiffness)
         self.last_force = np.zeros(3)
         self.last_measured_force = self.last_force
         self.joint_targets = np.zeros(len(self.joint_indices))
@@ -204,8 +209,19 @@ class PandaScraper(PyBulletRobot):
         self.last_measured_force = self.last_force
         self._pending_actions.clear()
 
+    def set_blade_stiffness(self, stiffness: float) -> None:
+        """A flexible blade, as a soft contact: the force then grows with how far the arm pushes on
+        (about 5 N/mm at 700 N/m) instead of jumping to the ~64 N/mm of a rigid blade on glass."""
+        for link in sorted(self.tool_links):
+            self.sim.physics_client.changeDynamics(
+                self.body_id, link, contactStiffness=stiffness, contactDamping=BLADE_DAMPING
+            )
+
     def randomise_episode(self) -> None:
-        """Draw this episode's sensor bias and control latency (nothing is drawn for what is off)."""
+        """Draw this episode's sensor bias, control latency and blade stiffness (nothing is drawn for
+        what is off)."""
+        if self.blade_stiffness_range is not None:
+            self.set_blade_stiffness(float(self.np_random.uniform(*self.blade_stiffness_range)))
         if self.force_sensor.bias > 0.0:
             self.force_bias = self.np_random.uniform(-self.force_sensor.bias, self.force_sensor.bias, size=3)
         if self.action_delay_range is not None:

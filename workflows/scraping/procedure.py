@@ -163,6 +163,7 @@ class ScrapingRun:
         self.region = 0
         self.pass_index = 0
         self._step_count = 0
+        self._accounted_powder = 0.0  # the powder recovered as the recorded passes say
         self._started = time.monotonic()
 
     # -- messages ---------------------------------------------------------------------------------
@@ -374,6 +375,12 @@ class ScrapingRun:
         )
         outcome = self._retreat()
         if outcome.end != "reset":
+            if self.powder_measured():
+                # Everything off the wall since the last recorded pass: this pass's sweeps, its retreat
+                # along the wall, an attempt redone after a reset; so the passes add up to the run's total.
+                recovered = self.powder_recovered()
+                result.powder_removed = round(recovered - self._accounted_powder, 6)
+                self._accounted_powder = recovered
             self.record.passes.append(result)
         if self.powder_measured():
             self.sink(PowderMessage(cells=np.round(self.robot.powder_map(), 4).tolist()))
@@ -562,9 +569,17 @@ class ScrapingRun:
             entry["passes"] += 1
             entry["reached_goal"] += int(result.reached_goal)
             entry["powder_removed"] = round(entry["powder_removed"] + result.powder_removed, 6)
+        measured = self.powder_measured()
+        if measured:
+            # What a pass that did not finish (an abort, a topple) took off: its region's, unrecorded as a pass.
+            rest = round(self.powder_recovered() - self._accounted_powder, 6)
+            if rest > 0.0:
+                entry = regions.setdefault(
+                    self.region, {"region": self.region, "passes": 0, "reached_goal": 0, "powder_removed": 0.0}
+                )
+                entry["powder_removed"] = round(entry["powder_removed"] + rest, 6)
         sim_time = self._step_count * self.robot.control_period
         wall = time.monotonic() - self._started
-        measured = self.powder_measured()
         return {
             "state": self.state.value,
             "reason": self.reason,
