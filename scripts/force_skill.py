@@ -42,9 +42,17 @@ SCRAPERS = (0.14, 0.20)
 NOMINAL: dict[str, Any] = {"randomisation": {}}  # a policy trained with randomisation is evaluated on the vial named
 
 
-def full_run(policy: str, out: Path, *, cap: float | None, in_rack: bool, regions: int, passes: int) -> dict[str, Any]:
+def full_run(
+    policy: str, out: Path, *, cap: float | None, in_rack: bool, regions: int, passes: int, scraper: dict[str, Any]
+) -> dict[str, Any]:
     params = ScrapeParams(
-        policy=policy, regions=regions, passes=passes, press_force_n=cap, vial={"in_rack": in_rack}, seed=0
+        policy=policy,
+        regions=regions,
+        passes=passes,
+        press_force_n=cap,
+        vial={"in_rack": in_rack},
+        scraper=scraper,
+        seed=0,
     )
     summary = run_scrape(params, run_dir=out)
     per_pass = summary["per_pass"]
@@ -83,10 +91,17 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--episodes", type=int, default=100, help="free-vial evaluation episodes")
     parser.add_argument("--size-episodes", type=int, default=20, help="episodes per other vial/scraper size")
     parser.add_argument("--only", nargs="*", default=None, help="run only these checks (names as in skill.json)")
+    parser.add_argument(
+        "--blade-stiffness",
+        type=float,
+        default=None,
+        help="a flexible blade for every run and evaluation (scraper.blade_stiffness, N/m); default rigid",
+    )
     args = parser.parse_args(argv)
+    blade = {} if args.blade_stiffness is None else {"blade_stiffness": args.blade_stiffness}
     args.out.mkdir(parents=True, exist_ok=True)
     wanted = set(args.only) if args.only else None
-    table: dict[str, Any] = {"policy": args.policy}
+    table: dict[str, Any] = {"policy": args.policy, "scraper": blade}
 
     def check(name: str, fn: Any, *a: Any, **kw: Any) -> None:
         if wanted is not None and name not in wanted:
@@ -96,16 +111,23 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{name}: {json.dumps(table[name])} ({time.monotonic() - started:.0f} s)", flush=True)
         atomic_write_json(args.out / "skill.json", table)
 
-    size = {"regions": args.regions, "passes": args.passes}
+    size = {"regions": args.regions, "passes": args.passes, "scraper": blade}
     check("rack_cap_off", full_run, args.policy, args.out / "rack_cap_off", cap=None, in_rack=True, **size)
     check("rack_cap_on", full_run, args.policy, args.out / "rack_cap_on", cap=10.0, in_rack=True, **size)
     check("free_cap_off", full_run, args.policy, args.out / "free_cap_off", cap=None, in_rack=False, **size)
-    check("eval_free", evaluation, args.policy, args.out / "eval_free", {"vial": {"in_rack": False}}, args.episodes)
+    check(
+        "eval_free",
+        evaluation,
+        args.policy,
+        args.out / "eval_free",
+        {"vial": {"in_rack": False}, "scraper": blade},
+        args.episodes,
+    )
     sizes: dict[str, Any] = {}
     if wanted is None or "eval_sizes" in wanted:
         for radius, height, length in itertools.product(RADII, HEIGHTS, SCRAPERS):
             name = f"r{radius * 1000:g}mm_h{height * 1000:g}mm_s{length * 1000:g}mm"
-            kwargs = {"vial": {"inner_radius": radius, "height": height}, "scraper": {"length": length}}
+            kwargs = {"vial": {"inner_radius": radius, "height": height}, "scraper": {"length": length, **blade}}
             sizes[name] = evaluation(args.policy, args.out / "eval_sizes" / name, kwargs, args.size_episodes)
             print(f"  {name}: {json.dumps(sizes[name])}", flush=True)
         table["eval_sizes"] = {

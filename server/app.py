@@ -22,11 +22,12 @@ from server.api.security import SecurityHeaders, redact_access_log
 from server.auth import BrowserSessions
 from server.db import make_engine, make_session_factory, migrate
 from server.jobs.broadcast import Broadcaster
-from server.jobs.executor import Executor, LocalProcessExecutor
+from server.jobs.executor import Closeable, Executor, LocalProcessExecutor
 from server.jobs.lock import describe_self, store_lock
 from server.jobs.states import IllegalTransition
 from server.jobs.supervisor import JobNotFound, StoreUnavailable, Supervisor
 from server.models import Job
+from server.notify import Notifier
 from server.robots import RobotProbe
 from server.schemas import JobPublic
 from server.settings import Settings
@@ -47,6 +48,15 @@ def create_app(settings: Settings | None = None, executor: Executor | None = Non
         app.state.sessions = make_session_factory(engine)
         app.state.response_cache = ResponseCache()
         app.state.response_cache.watch(app.state.sessions)
+        notifier = app.state.notifier = Notifier(
+            settings.notify_targets if settings.notify_urls.strip() else [],
+            settings.dashboard_url,
+            timeout_s=settings.notify_timeout_s,
+            retries=settings.notify_retries,
+            backoff_s=settings.notify_backoff_s,
+        )
+        notifier.watch(app.state.sessions)  # a run that needs attention or fails: one message, sent off this thread
+        notifier.start()
         app.state.broadcaster = Broadcaster()
         viewers = app.state.viewers = LiveViewers(settings)
         viewers.start()
@@ -55,10 +65,11 @@ def create_app(settings: Settings | None = None, executor: Executor | None = Non
             return JobPublic.of(job, viewers).model_dump(mode="json")
 
         me = describe_self(settings.port)
+        app.state.executor = executor or executor_for(settings)
         app.state.supervisor = Supervisor(
             settings,
             app.state.sessions,
-            executor or LocalProcessExecutor(),
+            app.state.executor,
             app.state.broadcaster,
             snapshot,
             viewers.worker_env,
@@ -76,7 +87,10 @@ def create_app(settings: Settings | None = None, executor: Executor | None = Non
             yield
         finally:
             app.state.supervisor.stop()
+            if isinstance(app.state.executor, Closeable):  # the Ray executor's driver
+                app.state.executor.close()
             viewers.stop()
+            notifier.stop()
             engine.dispose()
 
     app = FastAPI(
@@ -114,6 +128,16 @@ def create_app(settings: Settings | None = None, executor: Executor | None = Non
         return JSONResponse({"detail": f"no job {exc.args[0]!r}"}, status_code=status.HTTP_404_NOT_FOUND)
 
     return app
+
+
+def executor_for(settings: Settings) -> Executor:
+    """Where the service's workers run: ``SCRAPELAB_EXECUTOR`` (local processes by default)."""
+    if settings.executor == "ray":
+        from server.jobs.ray_executor import RayExecutor
+
+        assert settings.ray_address is not None  # the settings refuse ray without it
+        return RayExecutor(settings.ray_address, settings.ray_namespace, settings.ray_place_timeout_s)
+    return LocalProcessExecutor()
 
 
 def serve(settings: Settings) -> None:

@@ -69,6 +69,11 @@ class Job(Base):
     robot: Mapped[str | None] = mapped_column(String(64), nullable=True, index=True)
     # Why a queued job has not started, when it is not only a free slot (its robot is busy).
     queue_reason: Mapped[str | None] = mapped_column(Text, nullable=True)
+    # What people find a run by: a name, the sample (vial) it scraped, free notes; set at submission,
+    # editable by operators (each change is an event). Lengths: server/schemas.py (JOB_DETAIL_LIMITS).
+    name: Mapped[str | None] = mapped_column(String(120), nullable=True, index=True)
+    sample: Mapped[str | None] = mapped_column(String(64), nullable=True, index=True)
+    notes: Mapped[str | None] = mapped_column(Text, nullable=True)
     # Every UPDATE of a job is a compare-and-set on this counter (SQLAlchemy raises StaleDataError
     # when another writer changed the row first): a claim, a transition or an operator's action has
     # exactly one winner, whichever service or request thread tries it.

@@ -5,7 +5,7 @@ from __future__ import annotations
 from datetime import datetime
 from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, StringConstraints, field_validator
 
 from server.jobs.params import TrainParams
 from server.models import Job, JobEvent
@@ -14,8 +14,58 @@ from workflows.scraping.params import ScrapeParams
 from workflows.training.evaluation import EvaluateParams
 
 
-class _Create(BaseModel):
+def _trimmed(value: Any) -> Any:
+    """Surrounding whitespace dropped; an empty text is no text (null)."""
+    if isinstance(value, str):
+        value = value.strip()
+        return value or None
+    return value
+
+
+JOB_DETAIL_LIMITS = {"name": 120, "sample": 64, "notes": 4000}  # the columns' lengths (server/models.py)
+JobName = Annotated[
+    Annotated[str, StringConstraints(max_length=JOB_DETAIL_LIMITS["name"])] | None,
+    BeforeValidator(_trimmed),
+    Field(description="What people call the run, e.g. 'vial 12, 2nd try'."),
+]
+JobSample = Annotated[
+    Annotated[str, StringConstraints(max_length=JOB_DETAIL_LIMITS["sample"])] | None,
+    BeforeValidator(_trimmed),
+    Field(description="The sample or vial id the run is about."),
+]
+JobNotes = Annotated[
+    Annotated[str, StringConstraints(max_length=JOB_DETAIL_LIMITS["notes"])] | None,
+    BeforeValidator(_trimmed),
+    Field(description="Free notes (several lines)."),
+]
+
+
+class _JobDetails(BaseModel):
+    """A job's name, sample and notes: optional, length-limited, one line each but the notes."""
+
     model_config = ConfigDict(extra="forbid")
+
+    name: JobName = None
+    sample: JobSample = None
+    notes: JobNotes = None
+
+    @field_validator("name", "sample")
+    @classmethod
+    def _one_line(cls, value: str | None) -> str | None:
+        if value is not None and any(ord(char) < 32 or ord(char) == 127 for char in value):
+            raise ValueError("must be one line: no line breaks, tabs or other control characters")
+        return value
+
+    @field_validator("notes")
+    @classmethod
+    def _printable(cls, value: str | None) -> str | None:
+        if value is not None and any((ord(char) < 32 and char not in "\n\t\r") or ord(char) == 127 for char in value):
+            raise ValueError("must be text: control characters other than line breaks and tabs are refused")
+        return value
+
+
+class _Create(_JobDetails):
+    pass
 
 
 class TrainJobCreate(_Create):
@@ -34,6 +84,10 @@ class EvaluateJobCreate(_Create):
 
 
 JobCreate = Annotated[TrainJobCreate | ScrapeJobCreate | EvaluateJobCreate, Field(discriminator="kind")]
+
+
+class JobUpdate(_JobDetails):
+    """What an operator may change of a job: any of name, sample and notes (null clears one)."""
 
 
 class JobLinks(BaseModel):
@@ -69,6 +123,9 @@ class JobPublic(BaseModel):
     id: str
     kind: str
     state: str
+    name: str | None = Field(default=None, description="What people call the run (null: not named).")
+    sample: str | None = Field(default=None, description="The sample or vial id (null: not given).")
+    notes: str | None = Field(default=None, description="Free notes.")
     params: dict[str, Any]
     submitted_by: str
     created_at: datetime
@@ -104,6 +161,9 @@ class JobPublic(BaseModel):
             id=job.id,
             kind=job.kind,
             state=job.state,
+            name=job.name,
+            sample=job.sample,
+            notes=job.notes,
             params=job.params,
             submitted_by=job.submitted_by,
             created_at=job.created_at,
@@ -164,6 +224,18 @@ class JobFile(BaseModel):
     url: str
 
 
+class NotificationsHealth(BaseModel):
+    """The notifications of SCRAPELAB_NOTIFY_URLS since the service started."""
+
+    configured: int = Field(description="How many notification URLs are set (0: none are sent).")
+    targets: list[str] = Field(default_factory=list, description="The URLs, their secrets masked.")
+    sent: int = Field(description="Messages delivered (one per URL and run that needed attention or failed).")
+    failed: int = Field(description="Messages given up after every try, or dropped because the queue was full.")
+    pending: int = Field(description="Messages waiting to be sent or retried.")
+    last_error: str | None = Field(description="The last failure, in words, secrets masked.")
+    last_error_at: datetime | None
+
+
 class Health(BaseModel):
     status: Literal["ok", "degraded"] = Field(description="degraded: see problems; the service still answers.")
     version: str
@@ -176,15 +248,26 @@ class Health(BaseModel):
     )
     supervisor_holder: str | None = Field(default=None, description="For a standby: who supervises the store.")
     rerun_viewer: Literal["up", "down", "off"] = Field(description="The live Rerun viewer this service runs.")
+    notifications: NotificationsHealth | None = None
     problems: list[str] = Field(default_factory=list, description="What is wrong, in words, with what to do.")
 
 
 class PolicyPublic(BaseModel):
-    """A shipped policy a scraping or evaluation job may name (``params.policy``)."""
+    """A policy a scraping or evaluation job may name (``params.policy``): a shipped one, or one a
+    finished training job made (each seed of an experiment, and its best)."""
 
-    name: str = Field(description="What params.policy names; 'default' names the one marked default.")
+    name: str = Field(
+        description="What params.policy names: a shipped policy's name ('default' names the one marked default), "
+        "'job:<id>' (a training run), 'job:<id>/seed:<n>' (an experiment's seed) or 'job:<id>/best'."
+    )
     description: str = Field(description="What the policy learnt, and how it behaves.")
     default: bool = Field(description="Whether 'default' names this one.")
+    source: Literal["shipped", "training"] = Field(default="shipped", description="Shipped, or made by a training job.")
+    job_id: str | None = Field(default=None, description="The training job that made it.")
+    job_name: str | None = Field(default=None, description="That job's name.")
+    seed: int | None = Field(default=None, description="The seed of an experiment it is (for best: the best one).")
+    best: bool = Field(default=False, description="Whether it names an experiment's best seed (by final evaluation).")
+    final_success: float | None = Field(default=None, description="Its last evaluation's success rate, 0 to 1.")
 
 
 class RobotPublic(BaseModel):
@@ -201,6 +284,14 @@ class RobotPublic(BaseModel):
     job_id: str | None = Field(default=None, description="The job that holds a busy robot.")
     queued: int = Field(default=0, description="Jobs waiting for this robot (0 for the simulation: it never waits).")
     reason: str | None = Field(default=None, description="Why an unreachable robot is taken to be so.")
+    node: str | None = Field(
+        default=None,
+        description="On a Ray cluster (SCRAPELAB_EXECUTOR=ray): the node that holds the robot (its resource "
+        "robot:<name>), as id@address; null on the local executor, for the simulation, or when no node holds it.",
+    )
+    node_connected: bool | None = Field(
+        default=None, description="Whether that node is connected to the cluster (false: lost); null without one."
+    )
 
 
 class Me(BaseModel):

@@ -6,13 +6,16 @@ import ipaddress
 import os
 from functools import cached_property
 from pathlib import Path
-from typing import Annotated, Self
+from typing import TYPE_CHECKING, Annotated, Literal, Self
 
 from pydantic import Field, model_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
 from server.auth import Token, parse_tokens
 from server.robots import RobotRegistry, load_robots
+
+if TYPE_CHECKING:
+    from server.notify import NotifyTarget
 
 LOOPBACK_NAMES = frozenset({"localhost", "127.0.0.1", "::1"})
 
@@ -61,6 +64,47 @@ class Settings(BaseSettings):
     session_ttl_s: Annotated[
         float, Field(gt=0, le=7 * 86_400, description="How long a browser's sign-in (the read-only cookie) lasts.")
     ] = 12 * 3600.0
+    # Notifications outside the browser (server/notify.py) when a run needs attention or fails.
+    notify_urls: str = Field(
+        default="",
+        description="Apprise URLs, separated by commas or spaces (e.g. 'ntfy://ntfy.sh/lab-robot, "
+        "mailto://user:pass@example.org'): each gets one message per run that needs attention or fails.",
+    )
+    notify_timeout_s: Annotated[float, Field(gt=0, le=120, description="The limit of one try to send.")] = 5.0
+    notify_retries: Annotated[int, Field(ge=0, le=20, description="Tries after a failed one, with backoff.")] = 3
+    notify_backoff_s: Annotated[
+        float, Field(ge=0, le=600, description="The wait before the first retry (doubled each time).")
+    ] = 2.0
+    public_url: str | None = Field(
+        default=None,
+        description="The dashboard's address in notifications' links (default: http://<public host>:<port>).",
+    )
+    replay_idle_s: Annotated[
+        float, Field(gt=0, le=7 * 86_400, description="A 3D replay's process ends after this long without a viewer.")
+    ] = 600.0
+    # Where workers run (server/jobs/executor.py): this machine's processes, or a Ray cluster's nodes.
+    executor: Literal["local", "ray"] = Field(default="local", description="local: OS processes here; ray: a cluster.")
+    ray_address: str | None = Field(
+        default=None, description="The Ray cluster's head, host:port of its GCS (e.g. 10.0.0.5:6379), for executor ray."
+    )
+    ray_namespace: str = Field(default="scrapelab", description="The Ray namespace of the jobs' actors.")
+    ray_place_timeout_s: Annotated[
+        float, Field(gt=0, le=3600, description="How long a job may wait for a node that can take it.")
+    ] = 30.0
+
+    @model_validator(mode="after")
+    def _ray_configured(self) -> Self:
+        if self.executor == "ray":
+            import importlib.util
+
+            if not self.ray_address:
+                raise ValueError(
+                    "SCRAPELAB_EXECUTOR=ray needs SCRAPELAB_RAY_ADDRESS: the head's host:port "
+                    "(ray start --head prints it)"
+                )
+            if importlib.util.find_spec("ray") is None:
+                raise ValueError("SCRAPELAB_EXECUTOR=ray needs Ray: pip install -e '.[ray]'")
+        return self
 
     @model_validator(mode="after")
     def _safe(self) -> Self:
@@ -71,6 +115,12 @@ class Settings(BaseSettings):
             )
         self.tokens  # noqa: B018  (parse now: a malformed token list fails at start-up, not on a request)
         self.robot_registry  # noqa: B018  (and a robot the service cannot drive safely, too)
+        if self.notify_urls.strip():
+            self.notify_targets  # noqa: B018  (and a notification URL Apprise cannot use)
+        if self.public_url is not None and not self.public_url.startswith(("http://", "https://")):
+            raise ValueError(
+                "SCRAPELAB_PUBLIC_URL must be the dashboard's http:// or https:// address, e.g. https://lab.example.org"
+            )
         return self
 
     @property
@@ -101,6 +151,22 @@ class Settings(BaseSettings):
     def robot_registry(self) -> RobotRegistry:
         """The built-in simulation and the robots of ``SCRAPELAB_ROBOTS``, validated."""
         return load_robots(self.robots)
+
+    @cached_property
+    def notify_targets(self) -> list[NotifyTarget]:
+        """The notification URLs of ``SCRAPELAB_NOTIFY_URLS``, each checked by Apprise."""
+        from server.notify import parse_targets  # Apprise loads its plugins: only when notifications are set
+
+        return parse_targets(self.notify_urls, self.notify_timeout_s)
+
+    @property
+    def dashboard_url(self) -> str:
+        """The dashboard as people reach it, without a trailing slash."""
+        if self.public_url:
+            return self.public_url.rstrip("/")
+        host = self.public_host or ("localhost" if self.host in ("0.0.0.0", "::") else self.host)
+        host = f"[{host}]" if ":" in host else host
+        return f"http://{host}:{self.port}"
 
     @cached_property
     def tokens(self) -> list[Token]:

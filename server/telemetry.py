@@ -1,6 +1,7 @@
 """The service's live viewers: a Rerun gRPC proxy with the web viewer bundled in rerun-sdk (one for
 all jobs, a child process), a port for each scraping run's viser view (served by its worker), and
-viser replays of finished runs (child processes started on demand, stopped when idle); and the
+viser replays of finished runs (child processes started on demand, each ending itself once no browser
+has watched it for ``SCRAPELAB_REPLAY_IDLE_S``, started again when asked for again); and the
 repair of a recording whose writer was killed.
 
 The viewer and the replays are the service's own: they end with it (the viewer by the kernel's
@@ -38,7 +39,6 @@ logger = logging.getLogger("scrapelab.telemetry")
 RECORDING = "recording.rrd"
 PARTIAL_RECORDING = "recording.partial.rrd"
 RERUN_VIEWER_PATH = "/api/rerun-viewer/"  # the web viewer's files, under a policy (server/api/routes/viewer.py)
-REPLAY_IDLE_S = 15 * 60.0
 VIEWER_START_S = 20.0
 REPLAY_START_S = 60.0
 
@@ -187,6 +187,8 @@ class LiveViewers:
 
         .. warning:: The same thread rule as ``start``: the supervisor's thread calls it.
         """
+        with self._lock:
+            self._reap()  # a replay that ended when idle leaves no record behind
         if not self.settings.rerun_viewer or self.rerun_up:
             return
         if self.rerun is not None:
@@ -322,7 +324,7 @@ class LiveViewers:
         port = free_port()
         command = [sys.executable, "-m", "server.replay", job.run_dir, "--host", self.settings.host]
         log = open(Path(job.run_dir) / "replay.log", "ab")  # noqa: SIM115  (the child holds it)
-        command += ["--port", str(port), "--until-stdin-closes"]
+        command += ["--port", str(port), "--until-stdin-closes", "--idle-exit", f"{self.settings.replay_idle_s:g}"]
         try:
             process = subprocess.Popen(
                 command,
@@ -339,12 +341,18 @@ class LiveViewers:
         return replay
 
     def _reap(self) -> None:
-        now = time.monotonic()
+        """Forget the replays that have ended (idle: no browser for ``replay_idle_s``)."""
         for job_id, replay in list(self._replays.items()):
-            if replay.process.poll() is not None or now - replay.last_used > REPLAY_IDLE_S:
-                _stop(replay.process)
+            if replay.process.poll() is not None:
+                _stop(replay.process)  # closes our end of its input; it has gone already
                 self.processes.forget(f"replay-{job_id}")
                 del self._replays[job_id]
+
+    @property
+    def replays(self) -> dict[str, int]:
+        """The replays running now: job id -> port."""
+        with self._lock:
+            return {job_id: r.port for job_id, r in self._replays.items() if r.process.poll() is None}
 
 
 def finalize_recording(run_dir: Path, timeout_s: float = 120.0) -> str | None:

@@ -99,13 +99,20 @@ def run_train_job(
     stop_file = run_dir / "STOP"
     stop_on_abort(commands, stop_file)
     if seeds:  # each seed is a `scrapelab train` process: the CLI records its evaluations
-        summary = run_experiment(config, seeds, run_dir, workers=job.workers)
+        from workflows.training.ray_seeds import seeds_on_ray
+
+        on_ray = seeds_on_ray()  # on a Ray cluster: its seeds spread over the nodes
+        capacity = on_ray.capacity if on_ray is not None else None
+        summary = run_experiment(config, seeds, run_dir, workers=job.workers, start_seed=on_ray, capacity=capacity)
         watcher.stop()
         failed = {seed: code for seed, code in summary["exit_codes"].items() if code != 0}
         if stop_file.exists():
             return {"state": "aborted", "reason": "stopped on request", "result": _experiment_result(summary)}
         if failed:
-            reason = "seeds failed: " + ", ".join(f"seed {s} (exit code {c})" for s, c in failed.items())
+            why = summary.get("seed_failures", {})
+            reason = "seeds failed: " + ", ".join(
+                f"seed {s} ({why.get(s) or f'exit code {c}'})" for s, c in failed.items()
+            )
             return {"state": "failed", "reason": reason, "result": _experiment_result(summary)}
         return {"state": "succeeded", "reason": f"{len(seeds)} seeds trained", "result": _experiment_result(summary)}
     stop = StopFlag(stop_file)
@@ -134,7 +141,10 @@ def stop_on_abort(commands: CommandSource, stop_file: Path) -> threading.Thread:
 
 
 def _experiment_result(summary: dict[str, Any]) -> dict[str, Any]:
-    return {"seeds": summary["seeds"], "table": summary["table"], "exit_codes": summary["exit_codes"]}
+    result = {"seeds": summary["seeds"], "table": summary["table"], "exit_codes": summary["exit_codes"]}
+    if "nodes" in summary:  # on a Ray cluster: which node each seed ran on
+        result["nodes"] = summary["nodes"]
+    return result
 
 
 def run_evaluate_job(

@@ -3,7 +3,7 @@
 An ``Executor`` launches a worker for a job directory, re-attaches to one after a restart of the
 service, and supplies the job's ``Transport`` (transport.py: how the supervisor reads the worker's
 messages and sends it commands); a ``WorkerHandle`` says whether it still runs and delivers signals
-to it. A later executor (Ray, a batch system) implements the same protocols and nothing above them
+to it. The Ray executor (ray_executor.py) implements the same protocols and nothing above them
 changes.
 """
 
@@ -17,7 +17,7 @@ import sys
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Protocol
+from typing import Any, Protocol, runtime_checkable
 
 from server.jobs import channel
 from server.jobs.transport import JobDirectory, Transport
@@ -28,8 +28,11 @@ class ExitStatus:
     code: int | None  # the exit code, or None when it died of a signal or is unknown
     signal: str | None = None
     known: bool = True  # False: the worker was not our child (re-attached), its status is lost
+    cause: str | None = None  # what the executor knows of an end it did not see (e.g. "node lost: ...")
 
     def describe(self) -> str:
+        if self.cause:
+            return self.cause
         if self.signal:
             return f"killed by {self.signal}"
         if not self.known:
@@ -60,6 +63,22 @@ class Executor(Protocol):
 
     def transport(self, run_dir: Path) -> Transport:
         """The link to the job's worker (its messages, heartbeat, exit record; its commands)."""
+        ...
+
+
+@runtime_checkable
+class Closeable(Protocol):
+    """An executor that holds something of its own (the Ray executor's driver), let go at shutdown."""
+
+    def close(self) -> None: ...
+
+
+@runtime_checkable
+class RobotPlacement(Protocol):
+    """An executor whose nodes hold robots (the Ray executor): which node holds each."""
+
+    def robot_nodes(self) -> dict[str, dict[str, Any]]:
+        """Per robot name: ``node`` (its id), ``address``, ``connected``."""
         ...
 
 

@@ -1,14 +1,17 @@
 """What each job kind takes, validated by the workflows' own pydantic models (bounds included).
 
 Policies are named, never given as paths: ``default`` or another shipped policy's name
-(``workflows/policies``, listed by ``GET /api/policies``), ``scripted`` (scraping only) or
-``job:<id>``, the ``policy.zip`` of a finished training job. A path would let a
-client make a worker unpickle any file on the machine.
+(``workflows/policies``, listed by ``GET /api/policies``), ``scripted`` (scraping only),
+``job:<id>``, the ``policy.zip`` of a finished training job, or of an experiment over seeds
+``job:<id>/seed:<n>`` (one seed's) and ``job:<id>/best`` (the seed with the best final evaluation).
+A path would let a client make a worker unpickle any file on the machine.
 """
 
 from __future__ import annotations
 
+import re
 from collections.abc import Callable
+from dataclasses import dataclass
 from enum import StrEnum
 from pathlib import Path
 from typing import Any
@@ -33,8 +36,32 @@ PARAMS_MODELS: dict[JobKind, type[BaseModel]] = {
     JobKind.evaluate: EvaluateParams,
 }
 
-# Given a job id, the policy.zip of that finished training job, or an error message.
-PolicyLookup = Callable[[str], Path | str]
+
+@dataclass(frozen=True)
+class TrainedPolicyRef:
+    """``job:<id>``, ``job:<id>/seed:<n>`` or ``job:<id>/best``, parsed."""
+
+    job_id: str
+    seed: int | None = None
+    best: bool = False
+
+    def __str__(self) -> str:
+        return f"job:{self.job_id}" + (f"/seed:{self.seed}" if self.seed is not None else "/best" if self.best else "")
+
+
+JOB_POLICY = re.compile(r"job:(?P<job>[A-Za-z0-9_-]{1,32})(?:/(?:seed:(?P<seed>-?[0-9]{1,9})|(?P<best>best)))?")
+JOB_POLICY_FORMS = "'job:<id>', 'job:<id>/seed:<n>' or 'job:<id>/best' (a finished training job or experiment)"
+
+# Given a reference, the policy.zip of that finished training job (or seed), or an error message.
+PolicyLookup = Callable[[TrainedPolicyRef], Path | str]
+
+
+def parse_job_policy(value: str) -> TrainedPolicyRef | None:
+    found = JOB_POLICY.fullmatch(value)
+    if found is None:
+        return None
+    seed = found["seed"]
+    return TrainedPolicyRef(found["job"], int(seed) if seed is not None else None, found["best"] is not None)
 
 
 class PolicyRefError(ValueError):
@@ -61,9 +88,12 @@ def _resolve_policy(value: str, lookup: PolicyLookup, scripted_ok: bool) -> str:
     if value in named:
         return value
     if value.startswith("job:"):
-        found = lookup(value.removeprefix("job:"))
+        ref = parse_job_policy(value)
+        if ref is None:
+            raise PolicyRefError("policy", f"a training job's policy is named {JOB_POLICY_FORMS}, not {value!r}")
+        found = lookup(ref)
         if isinstance(found, str):
             raise PolicyRefError("policy", found)
         return str(found)
     choices = ", ".join(f"'{name}'" for name in named)
-    raise PolicyRefError("policy", f"policy must be {choices} or 'job:<id of a finished training job>', not {value!r}")
+    raise PolicyRefError("policy", f"policy must be {choices} or {JOB_POLICY_FORMS}, not {value!r}")

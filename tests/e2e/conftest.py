@@ -108,7 +108,8 @@ def watch_content_security_policy(context: Any, errors: list[str]) -> None:
 def sign_in_as(page: Any, role: str) -> None:
     """Skip the sign-in dialog (tested on its own): the token where the dashboard keeps it."""
     # Only in the dashboard itself: embedded viewers (iframes) may not touch its storage.
-    page.add_init_script(f"if (window === window.top) sessionStorage.setItem('scrapelab.token', {TOKENS[role]!r})")
+    saved = f"JSON.stringify({{token: {TOKENS[role]!r}, until: Date.now() + 3600000}})"  # as api.js keeps it
+    page.add_init_script(f"if (window === window.top) localStorage.setItem('scrapelab.token', {saved})")
 
 
 def screenshot(page: Any, name: str) -> None:

@@ -27,7 +27,7 @@ def test_stuck_run_from_the_form_then_reset_and_finish(page: Any, service: Servi
     page.get_by_label("Regions around the wall").fill("2")
     page.get_by_label("Passes per region").fill("1")
     page.get_by_role("button", name="Add a stuck scraper").click()
-    expect(page.get_by_label("Region (from 0)")).to_have_value("0")
+    expect(page.get_by_label("Region", exact=True)).to_have_value("1")  # counted from 1, as on the run's page
     screenshot(page, "submit-scrape")
     page.get_by_test_id("submit").click()
 
@@ -123,6 +123,8 @@ def test_a_finished_run_replays(page: Any, service: Service) -> None:
 
     viewers = page.get_by_test_id("viewers")
     provided = job["viewers"]
+    expect(viewers.locator("iframe")).to_have_count(0)  # the viewers load when asked
+    viewers.get_by_test_id("show-viewers").click()
     assert "recording.rrd" in provided["rerun"] and provided["viser"].endswith(f"/api/jobs/{job['id']}/viser")
     for name in ("viser", "rerun"):
         expect(viewers.get_by_test_id(f"iframe-{name}")).to_have_attribute("src", provided[name])
@@ -142,16 +144,17 @@ def test_refused_parameters_are_shown_next_to_their_field(page: Any, service: Se
     page.get_by_label("Regions around the wall").fill("0")
     page.get_by_test_id("submit").click()
     error = page.locator('[data-field="regions"] .field-error')
-    expect(error).to_contain_text("greater than or equal to 1")
+    expect(error).to_contain_text("must be at least 1")
     expect(page.get_by_label("Regions around the wall")).to_be_focused()
     assert "#/new/scrape" in page.url, "nothing was submitted"
 
-    # A problem of the whole set (a fault outside the run) goes on top of the form.
+    # A problem across fields (a fault outside the run) goes to the field it concerns (issue 16).
     page.get_by_label("Regions around the wall").fill("2")
     page.get_by_role("button", name="Add a stuck scraper").click()
-    page.get_by_label("Region (from 0)").fill("5")
+    page.get_by_label("Region", exact=True).fill("5")
     page.get_by_test_id("submit").click()
-    expect(page.get_by_test_id("form-error")).to_contain_text("outside the run")
+    expect(page.locator('[data-field="faults.0.region"] .field-error')).to_contain_text("There is no region 5")
+    expect(page.get_by_test_id("form-error")).to_be_empty()
     expect(error).to_be_empty()
     screenshot(page, "submit-422")
 
@@ -171,7 +174,7 @@ def test_jobs_list_updates_live_and_filters(page: Any, service: Service) -> None
 
         page.get_by_label("Kind").select_option("train")
         expect(row).to_be_hidden()
-        expect(page.locator("tr[data-job]").first.get_by_role("cell").nth(1)).to_have_text("training")
+        expect(page.locator("tr[data-job]").first.locator('td[data-label="Kind"]')).to_have_text("training")
         page.get_by_label("Kind").select_option("")
         page.get_by_label("State").select_option("needs_attention")
         expect(page.locator(f'tr[data-job="{job["id"]}"]')).to_be_visible()

@@ -78,13 +78,13 @@ def test_a_scraping_run_says_it_starts_until_its_first_message_then_shows_it(pag
         log = page.get_by_test_id("event-log")
 
         def entry(kind: str) -> Any:
-            return log.locator("li").filter(has=page.locator(".event-kind", has_text=re.compile(f"^{kind}$"))).first
+            return log.locator("li").filter(has=page.locator(f'.event-kind[data-kind="{kind}"]')).first
 
         expect(entry("stuck")).to_have_attribute("data-severity", "error")
         expect(entry("stuck")).to_have_class(re.compile(r"\bimportant\b"))
-        expect(entry("fault injected")).to_have_attribute("data-severity", "warning")
-        expect(entry("tool taken")).to_have_attribute("data-severity", "info")
-        expect(entry("tool taken")).not_to_have_class(re.compile(r"\bimportant\b"))
+        expect(entry("fault_injected")).to_have_attribute("data-severity", "warning")
+        expect(entry("tool_taken")).to_have_attribute("data-severity", "info")
+        expect(entry("tool_taken")).not_to_have_class(re.compile(r"\bimportant\b"))
         screenshot(page, "scrape-started")
     finally:
         held.open_gate(job["id"])

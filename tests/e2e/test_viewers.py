@@ -16,7 +16,7 @@ import httpx
 import pytest
 
 from server.telemetry import RERUN_VIEWER_PATH, free_port
-from tests.e2e.conftest import CHROMIUM_ARGS, SCREENSHOTS, launch_chromium
+from tests.e2e.conftest import CHROMIUM_ARGS, SCREENSHOTS, launch_chromium, sign_in_as
 from tests.server.conftest import SMALL_SCRAPE, STUCK_SCRAPE, Api, make_settings, serving
 
 Image = pytest.importorskip("PIL.Image")
@@ -40,6 +40,7 @@ def service(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Api]:
     settings = make_settings(
         tmp_path_factory.mktemp("viewers") / "data",
         rerun_viewer=True,
+        viser_view=True,
         rerun_grpc_port=free_port(),
         rerun_web_port=free_port(),
         port=free_port(),
@@ -154,6 +155,7 @@ def test_the_dashboard_embeds_the_service_s_viewer(service: Api, watched_page: t
     page, watched = watched_page
     job = service.wait(service.submit("scrape", SMALL_SCRAPE)["id"], "succeeded")
     page.goto(f"{service.client.base_url}/#/jobs/{job['id']}")
+    page.get_by_test_id("show-viewers").click()  # the viewers load when asked
     iframe = page.get_by_test_id("iframe-rerun")
     assert iframe.get_attribute("src") == job["viewers"]["rerun"]
     iframe.scroll_into_view_if_needed()  # a lazy frame loads once in view
@@ -162,3 +164,109 @@ def test_the_dashboard_embeds_the_service_s_viewer(service: Api, watched_page: t
     held, _colours_drawn = _shows_data(page, frame)
     assert held > MIN_RECORDING, f"the embedded viewer holds no recording; policy refusals: {watched.blocked}"
     _assert_stayed_local(watched)
+
+
+def _focused(page: Any) -> str:
+    return page.evaluate("() => document.activeElement?.dataset?.testid || document.activeElement?.tagName || ''")  # type: ignore[no-any-return]
+
+
+def _tab_to(page: Any, testid: str, presses: int = 40) -> bool:
+    """Tab from the start of the page until ``testid`` has the focus (False: never reached)."""
+    page.evaluate("() => { document.activeElement?.blur(); window.scrollTo(0, 0) }")
+    for _ in range(presses):
+        page.keyboard.press("Tab")
+        if _focused(page) == testid:
+            return True
+    return False
+
+
+def _non_background(png: bytes) -> float:
+    """The share of a screenshot's central region that differs from its corner (the background)."""
+    image = Image.open(io.BytesIO(png)).convert("RGB").resize((160, 120))
+    background = image.getpixel((2, 2))
+    centre = image.crop((40, 20, 120, 100))
+    differ = sum(
+        1 for pixel in centre.getdata() if sum(abs(a - b) for a, b in zip(pixel, background, strict=True)) > 30
+    )
+    return differ / (80 * 80)
+
+
+def test_the_viewers_load_on_demand_and_never_trap_the_keyboard(
+    service: Api, watched_page: tuple[Any, Watched]
+) -> None:
+    """Defect 1: the Rerun viewer took the focus a second after the page opened, and Tab never left it."""
+    page, watched = watched_page
+    sign_in_as(page, "operator")
+    job = service.wait(service.submit("scrape", STUCK_SCRAPE)["id"], "needs_attention", timeout=300)
+    try:
+        page.goto(f"{service.client.base_url}/#/jobs/{job['id']}")
+        banner = page.get_by_test_id("stuck-banner")
+        banner.wait_for(timeout=60_000)
+        assert page.locator("iframe").count() == 0, "a viewer loaded without being asked"
+        assert _tab_to(page, "reset") and _tab_to(page, "abort"), "Reset or Abort cannot be reached by keyboard"
+
+        page.get_by_test_id("show-viewers").click()
+        frame = page.frame_locator("[data-testid=iframe-rerun]")
+        canvas = frame.locator("#the_canvas_id")
+        canvas.wait_for(timeout=LOAD_TIMEOUT_MS)
+        deadline = time.monotonic() + LOAD_TIMEOUT_MS / 1000
+        while (
+            time.monotonic() < deadline and _colours(canvas.screenshot()) < 50
+        ):  # the viewer runs (and would grab the focus)
+            page.wait_for_timeout(1_000)
+        assert _focused(page) != "iframe-rerun", "the viewer took the focus by itself"
+        assert _tab_to(page, "reset", 60) and _tab_to(page, "abort", 60), (
+            "Reset or Abort cannot be reached once the viewer runs"
+        )
+        # Into the viewer by keyboard, and out again.
+        page.get_by_test_id("open-rerun").focus()
+        page.keyboard.press("Tab")
+        assert _focused(page) == "iframe-rerun"
+        page.keyboard.press("Tab")
+        assert _focused(page) not in ("iframe-rerun", "BODY"), "Tab does not leave the Rerun viewer"
+        page.keyboard.press("Shift+Tab")
+        page.keyboard.press("Shift+Tab")
+        assert _focused(page) not in ("iframe-rerun", "BODY"), "Shift+Tab does not leave the Rerun viewer"
+    finally:
+        service.post(job["id"], "abort")
+    assert not watched.errors, watched.errors
+
+
+@pytest.mark.parametrize("run", ["finished", "live"])
+def test_the_viser_view_draws_the_robot(service: Api, watched_page: tuple[Any, Watched], run: str) -> None:
+    page, watched = watched_page
+    if run == "finished":
+        job = service.wait(service.submit("scrape", SMALL_SCRAPE)["id"], "succeeded", timeout=300)
+    else:
+        job = service.wait(service.submit("scrape", STUCK_SCRAPE)["id"], "needs_attention", timeout=300)
+    try:
+        link = job["viewers"]["viser"]
+        assert link, job["viewers"]
+        deadline = time.monotonic() + 120
+        while time.monotonic() < deadline:  # a live view starts beside its run (a replay on its first request)
+            try:
+                if httpx.get(link, follow_redirects=True, timeout=60).status_code == 200:
+                    break
+            except httpx.HTTPError:
+                pass
+            time.sleep(1)
+        page.goto(f"{service.client.base_url}/#/jobs/{job['id']}")
+        page.get_by_test_id("show-viewers").click()
+        iframe = page.get_by_test_id("iframe-viser")
+        iframe.scroll_into_view_if_needed()
+        frame = page.frame_locator("[data-testid=iframe-viser]")
+        frame.locator("canvas").first.wait_for(timeout=LOAD_TIMEOUT_MS)
+        share = 0.0
+        deadline = time.monotonic() + LOAD_TIMEOUT_MS / 1000
+        while time.monotonic() < deadline:
+            share = _non_background(frame.locator("canvas").first.screenshot())
+            if share > 0.02:
+                break
+            page.wait_for_timeout(1_000)
+        SCREENSHOTS.mkdir(parents=True, exist_ok=True)
+        iframe.screenshot(path=str(SCREENSHOTS / f"viser-{run}.png"))
+    finally:
+        if run == "live":
+            service.post(job["id"], "abort")
+    assert share > 0.02, f"the viser view shows no robot ({share:.1%} of its centre differs from the background)"
+    assert not watched.left, f"requests left the machine: {watched.left}"

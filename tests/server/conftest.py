@@ -203,3 +203,37 @@ def wait_for(check: Any, timeout: float = 60.0, what: str = "") -> Any:
             return value
         time.sleep(0.1)
     raise AssertionError(f"timed out waiting for {what or check}")
+
+
+# -- executors: the supervision tests run on each ----------------------------------------------
+EXECUTORS = ["local", "ray"]
+RAY_ROBOT = "panda-ray"  # held by the loopback cluster's second node
+
+
+@pytest.fixture(scope="session")
+def ray_cluster() -> Iterator[Any]:
+    """A real Ray cluster on loopback, once per test session: a head, and a second node (its own
+    temporary directory) holding robot ``panda-ray``; stopped, with its directories, at the end."""
+    pytest.importorskip("ray", reason="the Ray executor's tests need Ray: pip install -e '.[ray]'")
+    from server.jobs.ray_loopback import LoopbackCluster
+
+    cluster = LoopbackCluster()
+    cluster.start({"robot-node": [RAY_ROBOT]})
+    try:
+        yield cluster
+    finally:
+        cluster.stop()
+
+
+def executor_settings(executor: str, request: pytest.FixtureRequest) -> dict[str, Any]:
+    """The settings that put a service's workers on ``executor`` (starting the Ray cluster if needed)."""
+    if executor == "ray":
+        cluster = request.getfixturevalue("ray_cluster")
+        return {"executor": "ray", "ray_address": cluster.address}
+    return {"executor": executor}
+
+
+def local_only(settings: Settings, why: str) -> None:
+    """For a test of the local executor's own files (the job's directory is the worker's)."""
+    if settings.executor != "local":
+        pytest.skip(f"local executor only: {why}")

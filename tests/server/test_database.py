@@ -14,9 +14,9 @@ from tests.server.conftest import SMALL_SCRAPE, make_settings, running_service
 
 def test_a_new_database_is_migrated_to_the_head_revision(tmp_path: Path) -> None:
     engine = make_engine(f"sqlite:///{tmp_path / 'db.sqlite'}")
-    assert migrate(engine) == "0004"
+    assert migrate(engine) == "0005"
     assert {"jobs", "job_events", "alembic_version"} <= set(inspect(engine).get_table_names())
-    assert migrate(engine) == "0004"  # again: nothing to do
+    assert migrate(engine) == "0005"  # again: nothing to do
 
 
 def test_a_database_of_the_first_schema_is_upgraded_in_place(tmp_path: Path) -> None:
@@ -35,7 +35,7 @@ def test_a_database_of_the_first_schema_is_upgraded_in_place(tmp_path: Path) -> 
             "abort_stage, messages_offset, updated_at) values ('old1', 'scrape', '{}', 'succeeded', 'olive', "
             "'2026-12-01 10:00:00', '{}', '/tmp/old1', 'local', 0, 0, 0)"
         )
-    assert migrate(engine) == "0004"
+    assert migrate(engine) == "0005"
     with engine.connect() as connection:
         row = connection.exec_driver_sql("select id, state, viser_port from jobs").one()
     assert tuple(row) == ("old1", "succeeded", None)  # kept, with the new column empty

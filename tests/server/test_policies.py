@@ -3,13 +3,13 @@ jobs, and an unknown name refused with the choices."""
 
 import pytest
 
-from server.jobs.params import JobKind, PolicyRefError, validate_params
+from server.jobs.params import JobKind, PolicyRefError, TrainedPolicyRef, validate_params
 from tests.server.conftest import Api, auth
 from workflows.policies import DEFAULT_POLICY_NAME, SHIPPED_POLICIES
 
 
-def no_training_jobs(job_id: str) -> str:
-    return f"no training job {job_id!r}"
+def no_training_jobs(ref: TrainedPolicyRef) -> str:
+    return f"no training job {ref.job_id!r}"
 
 
 def test_the_shipped_policies_are_listed_with_the_default_marked(service: Api) -> None:

@@ -185,6 +185,8 @@ def test_robots_are_listed_with_their_states(robot_settings: Settings, listener:
             "job_id": None,
             "queued": 0,
             "reason": None,
+            "node": None,  # on the local executor no node holds a robot
+            "node_connected": None,
         }
         assert robots["panda-1"]["state"] == "unreachable" and robots["panda-1"]["port"] == 1337
         assert "127.0.0.3:1337" in robots["panda-1"]["reason"]

@@ -6,11 +6,30 @@ import contextlib
 import os
 import signal
 import time
+from pathlib import Path
+
+import pytest
 
 from server.settings import Settings
-from tests.server.conftest import STUCK_SCRAPE, Api, running_service, wait_group_gone, worker_pid
+from tests.server.conftest import (
+    EXECUTORS,
+    STUCK_SCRAPE,
+    Api,
+    executor_settings,
+    local_only,
+    make_settings,
+    running_service,
+    wait_group_gone,
+    worker_pid,
+)
 
 TRAIN_LONG = {"algo": "sac", "preset": "cpu", "steps": 50_000, "eval": {"every": 10_000, "episodes": 2}}
+
+
+@pytest.fixture(params=EXECUTORS)
+def settings(request: pytest.FixtureRequest, tmp_path: Path) -> Settings:
+    """Every test here runs on each executor: local processes, and a Ray cluster on loopback."""
+    return make_settings(tmp_path / "data", **executor_settings(request.param, request))
 
 
 def _kinds(api: Api, job_id: str) -> list[str]:
@@ -131,6 +150,7 @@ def test_a_restarted_service_reattaches_to_a_running_job(settings: Settings) -> 
 
 
 def test_a_job_that_died_while_the_service_was_down_is_marked_failed(settings: Settings) -> None:
+    local_only(settings, "the worker is this test's child, and its death is seen by nobody but the next service")
     with running_service(settings) as api:
         job = api.submit("scrape", STUCK_SCRAPE)
         api.wait(job["id"], "needs_attention")
@@ -147,6 +167,7 @@ def test_a_job_that_finished_while_the_service_was_down_keeps_its_result(setting
     from server.jobs import channel
     from workflows.messages import Command, CommandName
 
+    local_only(settings, "the reset is written into the job's directory by hand")
     with running_service(settings) as api:
         job = api.submit("scrape", STUCK_SCRAPE)
         api.wait(job["id"], "needs_attention")
@@ -165,6 +186,7 @@ def test_a_message_the_service_cannot_read_is_recorded_and_the_run_goes_on(servi
     from workflows.files import append_jsonl
     from workflows.messages import SCHEMA_VERSION
 
+    local_only(service.settings, "the message is written into the job's directory by hand")
     job = service.submit("scrape", STUCK_SCRAPE)
     service.wait(job["id"], "needs_attention")
     messages = service.settings.jobs_dir.resolve() / job["id"] / "messages.jsonl"
@@ -178,3 +200,50 @@ def test_a_message_the_service_cannot_read_is_recorded_and_the_run_goes_on(servi
     assert (
         f"schema version {SCHEMA_VERSION + 1}, newer than this scrapelab's {SCHEMA_VERSION}" in unreadable[0]["message"]
     )
+
+
+def test_a_worker_its_launcher_never_recorded_does_not_run(tmp_path: Path) -> None:
+    """The service died between starting a worker and writing its id: nobody could follow or stop
+    that worker, so it must end without touching the robot, and say why."""
+    import subprocess
+    import sys
+
+    from server.jobs import channel
+
+    run_dir = tmp_path / "job"
+    channel.write_job_file(run_dir, "orphan", "scrape", {"policy": "scripted", "regions": 1, "passes": 1})
+    env = {**os.environ, "SCRAPELAB_LAUNCH_CONFIRM_S": "0.5"}
+    done = subprocess.run(
+        [sys.executable, "-m", "server.worker", str(run_dir)], env=env, capture_output=True, timeout=60
+    )
+    assert done.returncode == 3, done.stderr.decode()[-2000:]
+    record = channel.read_exit(run_dir)
+    assert record is not None and record["state"] == "failed"
+    assert "never recorded worker" in record["reason"]
+    messages, _ = channel.read_messages(run_dir, 0)
+    assert messages == []  # it never started the run
+
+
+def test_a_stand_by_records_the_worker_its_dead_launcher_did_not(settings: Settings) -> None:
+    """A worker whose start the dead service never recorded is found by its id in the job's
+    directory: the next supervisor records that it started, then follows it to its end."""
+    from sqlalchemy import create_engine, text
+
+    with running_service(settings) as api:
+        job = api.submit("scrape", STUCK_SCRAPE)
+        api.wait(job["id"], "needs_attention")
+        pid = worker_pid(job, settings)
+    engine = create_engine(settings.sqlalchemy_url)
+    with engine.begin() as connection:  # as if the launcher had died before this was committed
+        connection.execute(text("update jobs set worker_id = null where id = :id"), {"id": job["id"]})
+        connection.execute(
+            text("delete from job_events where job_id = :id and kind = 'worker_started'"), {"id": job["id"]}
+        )
+    engine.dispose()
+    with running_service(settings) as api:
+        events = api.events(job["id"])
+        started = [e for e in events if e["kind"] == "worker_started"]
+        assert len(started) == 1 and str(pid) in started[0]["message"] and "taking over" in started[0]["message"]
+        assert "reattached" in _kinds(api, job["id"])
+        assert api.post(job["id"], "reset").status_code == 200
+        assert api.wait(job["id"], "succeeded")["result"]["passes_done"] == 2

@@ -10,14 +10,37 @@ export class ApiError extends Error {
   }
 }
 
-// sessionStorage: a token pasted on a shared lab tablet is gone when the tab closes.
+// localStorage: the sign-in holds for every tab of this browser (a job opened in a new tab is still
+// signed in), until the operator signs out (in any tab: every tab hears it) or SIGN_IN_HOURS pass;
+// a token the service no longer takes is dropped on the next load. The page's Content-Security-Policy
+// (no inline or foreign scripts) is what keeps other code from reading it. See web/README.md.
+const SIGN_IN_HOURS = 12; // the service's own browser sessions last as long by default (session_ttl_s)
+
 export function getToken() {
-  return sessionStorage.getItem(TOKEN_KEY) || "";
+  let saved = null;
+  try {
+    saved = JSON.parse(localStorage.getItem(TOKEN_KEY) || "null");
+  } catch {
+    saved = null;
+  }
+  if (!saved || typeof saved.token !== "string") return "";
+  if (!(saved.until > Date.now())) {
+    localStorage.removeItem(TOKEN_KEY); // expired: a tablet left signed in does not stay so
+    return "";
+  }
+  return saved.token;
 }
 
 export function setToken(token) {
-  if (token) sessionStorage.setItem(TOKEN_KEY, token);
-  else sessionStorage.removeItem(TOKEN_KEY);
+  if (token) localStorage.setItem(TOKEN_KEY, JSON.stringify({ token, until: Date.now() + SIGN_IN_HOURS * 3600_000 }));
+  else localStorage.removeItem(TOKEN_KEY);
+}
+
+/** Call fn() when another tab of this browser signs in or out. */
+export function onTokenChangedElsewhere(fn) {
+  window.addEventListener("storage", (event) => {
+    if (event.key === TOKEN_KEY || event.key === null) fn();
+  });
 }
 
 export async function request(method, path, body, token = getToken()) {
@@ -42,7 +65,30 @@ export async function request(method, path, body, token = getToken()) {
 }
 
 export const get = (path) => request("GET", path);
+
+/** A text document from the service (a report), with the operator's token like every request. */
+export async function getText(path, token = getToken()) {
+  const headers = token ? { Authorization: `Bearer ${token}` } : {};
+  let response;
+  try {
+    response = await fetch(path, { headers });
+  } catch (err) {
+    throw new ApiError(0, `the service cannot be reached (${err.message}): is it running?`);
+  }
+  const text = await response.text();
+  if (!response.ok) {
+    let detail = text;
+    try {
+      detail = JSON.parse(text).detail ?? text;
+    } catch {
+      // not JSON: the text says it
+    }
+    throw new ApiError(response.status, detail);
+  }
+  return text;
+}
 export const post = (path, body) => request("POST", path, body);
+export const patch = (path, body) => request("PATCH", path, body);
 
 // EventSource cannot send headers, and a token in a URL ends up in logs and history: the browser
 // signs in once with the token in a header (POST /api/session) and gets an HttpOnly cookie that

@@ -3,11 +3,15 @@
 //   #/            jobs list (?kind=&state=)
 //   #/new/<kind>  submit a scraping run, training or evaluation
 //   #/jobs/<id>   one job: the page for its kind
+//   #/jobs/<id>/report   a finished run's report (prints well; the same as a file to download)
+//   #/compare?ids=a,b,...   runs of one kind side by side
 
 import { ApiError, get } from "./api.js";
 import { fill, h } from "./dom.js";
+import { comparePage } from "./pages/compare.js";
 import { evaluatePage } from "./pages/evaluate.js";
 import { jobsPage } from "./pages/jobs.js";
+import { reportPage } from "./pages/report.js";
 import { scrapePage } from "./pages/scrape.js";
 import { submitPage } from "./pages/submit.js";
 import { trainPage } from "./pages/train.js";
@@ -31,15 +35,16 @@ async function route() {
   markNav(parts[0] || "jobs");
   try {
     let done;
+    if (parts[0] !== "jobs") document.title = "scrapelab";
     if (parts[0] === "new") done = await submitPage(page, parts[1]);
+    else if (parts[0] === "compare") done = await comparePage(page, query);
     else if (parts[0] === "jobs" && parts[1]) {
       const job = await get(`/api/jobs/${encodeURIComponent(parts[1])}`);
-      document.title = `${job.kind} ${job.id} · scrapelab`;
-      done = await (JOB_PAGES[job.kind] || scrapePage)(page, job);
+      document.title = `${job.name || `${job.kind} ${job.id}`} · scrapelab`;
+      done = await (parts[2] === "report" ? reportPage : JOB_PAGES[job.kind] || scrapePage)(page, job);
     } else done = await jobsPage(page, query);
     if (token !== generation) done?.(); // the user moved on while this page was loading
     else cleanup = done;
-    if (parts[0] !== "jobs") document.title = "scrapelab";
   } catch (err) {
     const missing = err instanceof ApiError && err.status === 404;
     fill(page, h("h1", {}, missing ? "Not found" : "Something went wrong"), h("p", { class: "form-error", role: "alert" }, err.message), h("p", {}, h("a", { href: "#/" }, "Back to the jobs")));
@@ -54,6 +59,11 @@ function markNav(section) {
     else link.removeAttribute("aria-current");
   }
 }
+
+// A printed page shows every section: folded ones open for the printout (and stay open after).
+window.addEventListener("beforeprint", () => {
+  for (const details of document.querySelectorAll("main details")) details.open = true;
+});
 
 mountUserBox(document.getElementById("user"), document.getElementById("signin"));
 window.addEventListener("hashchange", route);

@@ -53,13 +53,23 @@ export function fmtDuration(seconds) {
   return `${Math.floor(hours / 24)} d ${hours % 24} h`;
 }
 
+// Every time the dashboard shows carries its date and its time zone: a run report read next week,
+// or by a colleague in another lab, must not be ambiguous. One formatter for every page.
+const DATE_TIME = { year: "numeric", month: "short", day: "numeric", hour: "2-digit", minute: "2-digit", second: "2-digit", timeZoneName: "short" };
+const DATE_ONLY = { year: "numeric", month: "short", day: "numeric" };
+
+/** "17 Dec 2026, 09:53:52 CET" in the browser's locale and time zone; "–" for no time. */
 export function fmtTime(iso) {
   if (!iso) return "–";
   const date = new Date(iso);
-  const today = new Date().toDateString() === date.toDateString();
-  return today
-    ? date.toLocaleTimeString([], { hour: "2-digit", minute: "2-digit", second: "2-digit" })
-    : date.toLocaleString([], { dateStyle: "short", timeStyle: "medium" });
+  return Number.isNaN(date.getTime()) ? "–" : date.toLocaleString([], DATE_TIME);
+}
+
+/** "17 Dec 2026": a day, for date ranges. */
+export function fmtDate(iso) {
+  if (!iso) return "–";
+  const date = new Date(iso);
+  return Number.isNaN(date.getTime()) ? "–" : date.toLocaleDateString([], DATE_ONLY);
 }
 
 export function fmtPercent(fraction, digits = 1) {

@@ -56,8 +56,19 @@ function tickOne(el, now) {
   const seconds = (now - Number(el.dataset.at)) / 1000;
   const frozen = el.dataset.frozen === "true"; // a finished job: its last values are final, not stale
   el.querySelector(".age").textContent = frozen ? "final" : fmtAge(seconds);
-  // A moment (e.g. "stuck since") is not a reading: it does not go stale.
-  el.classList.toggle("stale", !frozen && seconds > STALE_AFTER_S && !el.classList.contains("moment"));
+  // A moment (e.g. "stuck since", "updated") is not a reading: it does not go stale. Nor do the
+  // readings of a run that holds still on purpose (it waits for an operator: they are its state).
+  const holding = Boolean(el.closest("[data-live-holding]"));
+  el.classList.toggle("stale", !frozen && !holding && seconds > STALE_AFTER_S && !el.classList.contains("moment"));
+}
+
+/** While `holding`, the live values inside `root` keep their age but do not grey out: the run holds
+ * still on purpose (it waits for a person), so its last readings are what it is, not stale. */
+export function holdLive(root, holding) {
+  if (holding) root.dataset.liveHolding = "";
+  else delete root.dataset.liveHolding;
+  const now = Date.now();
+  for (const el of root.querySelectorAll(".live")) tickOne(el, now);
 }
 
 /** Mark every live value inside `root` final (the job ended, nothing more will come). */
@@ -166,6 +177,7 @@ const STATUS_TEXT = {
   connecting: "connecting…",
   live: "live",
   quiet: "no data",
+  waiting: "waiting for the first data",
   lost: "connection lost, retrying",
   ended: "job ended",
 };

@@ -24,7 +24,7 @@ function deref(node) {
 /**
  * One property of a component, flattened for a form field:
  * {name, type: "number"|"integer"|"boolean"|"string"|"enum"|"array"|"object", enum, min, max, exclusiveMin,
- *  exclusiveMax, default, nullable, description, title, ref}.
+ *  exclusiveMax, maxLength, default, nullable, description, title, ref}.
  */
 export function property(componentName, name) {
   const owner = component(componentName);
@@ -42,6 +42,7 @@ export function property(componentName, name) {
     max: main.maximum,
     exclusiveMin: main.exclusiveMinimum,
     exclusiveMax: main.exclusiveMaximum,
+    maxLength: main.maxLength,
     items: main.items,
     default: raw.default !== undefined ? raw.default : main.default,
     nullable,

@@ -1,7 +1,7 @@
 // Who is signed in (GET /api/me), and the sign-in dialog. Pages ask `canWrite()` before
 // enabling any button that changes something; the service checks again on every write.
 
-import { ApiError, closeSession, get, getToken, openSession, setToken } from "./api.js";
+import { ApiError, closeSession, get, getToken, onTokenChangedElsewhere, openSession, setToken } from "./api.js";
 import { fill, h } from "./dom.js";
 
 let me = { who: "anonymous", role: "viewer", can_write: false };
@@ -21,9 +21,9 @@ function changed() {
   for (const fn of listeners) fn(me);
 }
 
-// The token stays in this tab (sessionStorage) for the Authorization header of every REST call;
-// the browser's session cookie (for event streams, api.js) follows it: opened with the token on
-// every load, closed when a tab starts without one (the tab that signed in was closed).
+// The token is kept in this browser (localStorage, api.js) for the Authorization header of every
+// REST call, shared by its tabs; the browser's session cookie (for event streams, api.js) follows
+// it: opened with the token on every load, closed when a tab starts without one.
 export async function loadUser() {
   if (getToken()) {
     try {
@@ -38,6 +38,9 @@ export async function loadUser() {
   me = await get("/api/me").catch(() => ({ who: "anonymous", role: "viewer", can_write: false }));
   changed();
 }
+
+// Another tab signed in or out: this one follows, so no tab shows buttons its user may no longer use.
+onTokenChangedElsewhere(() => loadUser());
 
 export async function signIn(token) {
   const who = await openSession(token); // throws on a bad token
@@ -87,7 +90,7 @@ function openSignIn(dialog) {
     h("h2", {}, "Sign in"),
     h("label", { for: "token-input" }, "API token"),
     input,
-    h("p", { id: "token-help", class: "hint" }, "Paste the token you were given. It is kept only in this browser tab."),
+    h("p", { id: "token-help", class: "hint" }, "Paste the token you were given. This browser keeps it, for all its tabs, until you sign out (at most 12 hours): sign out before you leave a shared tablet."),
     error,
     h(
       "div",

@@ -5,6 +5,7 @@ import { ApiError, get, post, TERMINAL } from "./api.js";
 import { fill, fmtBytes, fmtPercent, fmtTime, h } from "./dom.js";
 import { loadMessageSchema, NOTABLE_SEVERITIES, severityOf } from "./messages.js";
 import { canWrite, onUserChange } from "./session.js";
+import { eventTitle, plainWords } from "./wording.js";
 
 const STATE_WORDS = {
   queued: "queued",
@@ -240,7 +241,9 @@ export function startingNotice() {
 /** The job's events from the store (who acted, when), refreshed on demand; newest at the top. */
 export function eventLog(jobId) {
   const list = h("ol", { class: "event-log", "data-testid": "event-log", reversed: true });
-  const el = h("section", { class: "card", "aria-labelledby": `events-${jobId}` }, h("h2", { id: `events-${jobId}` }, "Event log"), list);
+  // A scrolling box a keyboard can reach and scroll (arrows, Page Down), named for screen readers.
+  const scroller = h("div", { class: "event-scroll", tabindex: 0, role: "region", "aria-label": "Event log, newest first", "data-testid": "event-scroll" }, list);
+  const el = h("section", { class: "card", "aria-labelledby": `events-${jobId}` }, h("h2", { id: `events-${jobId}` }, "Event log"), scroller);
   let after = 0;
   const rows = [];
   // One request at a time: two in flight with the same `after` would list the same events twice.
@@ -278,9 +281,9 @@ export function eventLog(jobId) {
           "li",
           { class: notable ? `important severity-${severity}` : "", "data-severity": severity || "unknown" },
           h("time", { datetime: event.created_at }, fmtTime(event.created_at)),
-          h("span", { class: "event-kind" }, event.kind.replaceAll("_", " ")),
+          h("span", { class: "event-kind", "data-kind": event.kind }, eventTitle(event.kind)),
           event.by ? h("strong", { class: "event-by" }, event.by) : null,
-          h("span", { class: "event-message" }, event.message),
+          h("span", { class: "event-message" }, plainWords(event.message)),
         ),
       );
     }
@@ -342,6 +345,7 @@ export function jobHeader(job, streamStatusEl) {
       next.started_at ? ` · started ${fmtTime(next.started_at)}` : "",
       next.finished_at ? ` · ended ${fmtTime(next.finished_at)}` : "",
       next.exit_reason ? h("span", { class: "exit-reason" }, ` · ${next.exit_reason}`) : "",
+      TERMINAL.has(next.state) ? h("span", { class: "no-print" }, " · ", h("a", { href: `#/jobs/${next.id}/report`, "data-testid": "report-link" }, "Report")) : "",
     );
   }
   update(job);

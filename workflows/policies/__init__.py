@@ -33,6 +33,12 @@ SHIPPED_POLICIES: dict[str, ShippedPolicy] = {
             "TQC + HER on the paper's reward (Experiment I): reaches the bottom in contact, presses hard; "
             "needs the controller's press cap",
         ),
+        ShippedPolicy(
+            "force_v1",
+            "tqc_force_band_flexible_v1.zip",
+            "TQC + HER on the force-band reward with a flexible blade (issue 14): keeps |F| under 20 N "
+            "by itself, no press cap needed; simulate it with scraper.blade_stiffness 700",
+        ),
     )
 }
 DEFAULT_POLICY_NAME = "paper_v0"

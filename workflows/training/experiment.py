@@ -16,8 +16,9 @@ import signal
 import subprocess
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 import yaml
@@ -28,15 +29,41 @@ from workflows.training.config import TrainConfig
 TARGET_SUCCESS = 0.9
 
 
+class SeedProcess(Protocol):
+    """A seed's training run as the experiment follows it: a local process, or one on a cluster."""
+
+    def poll(self) -> int | None: ...
+
+
+@runtime_checkable
+class PlacedSeed(SeedProcess, Protocol):
+    """A seed that ran elsewhere (training/ray_seeds.py): where, and why it ended if it left no code."""
+
+    node: str | None
+    failure: str | None
+
+
+StartSeed = Callable[[TrainConfig, int, Path, bool], SeedProcess]
+
+
 def run_experiment(
-    config: TrainConfig, seeds: list[int], run_dir: Path, workers: int | None = None, quiet: bool = True
+    config: TrainConfig,
+    seeds: list[int],
+    run_dir: Path,
+    workers: int | None = None,
+    quiet: bool = True,
+    start_seed: StartSeed | None = None,
+    capacity: int | None = None,
 ) -> dict[str, Any]:
-    """Train every seed (at most ``workers`` at once, default: the number of cores) and aggregate."""
+    """Train every seed (at most ``workers`` at once, default: ``capacity``, else the number of
+    cores) and aggregate. ``start_seed``: how a seed starts (default: a process here)."""
     run_dir = Path(run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
-    workers = max(1, min(workers or os.cpu_count() or 1, len(seeds)))
+    workers = max(1, min(workers or capacity or os.cpu_count() or 1, len(seeds)))
+    start = start_seed or _start_seed
     pending = list(seeds)
-    running: dict[int, subprocess.Popen[bytes]] = {}
+    running: dict[int, SeedProcess] = {}
+    started: dict[int, SeedProcess] = {}
     codes: dict[int, int] = {}
     stop_file = run_dir / "STOP"
 
@@ -48,7 +75,7 @@ def run_experiment(
         while pending or running:
             while pending and len(running) < workers and not stop_file.exists():
                 seed = pending.pop(0)
-                running[seed] = _start_seed(config, seed, run_dir / f"seed_{seed}", quiet)
+                running[seed] = started[seed] = start(config, seed, run_dir / f"seed_{seed}", quiet)
             if stop_file.exists():
                 pending.clear()
                 for seed in running:
@@ -63,6 +90,10 @@ def run_experiment(
         signal.signal(signal.SIGTERM, previous)
     summary = aggregate([run_dir / f"seed_{s}" for s in seeds], run_dir, title=_title(config))
     summary["exit_codes"] = {str(k): v for k, v in sorted(codes.items())}
+    placed = {seed: process for seed, process in sorted(started.items()) if isinstance(process, PlacedSeed)}
+    if placed:  # which seed ran where, and why one that died did
+        summary["nodes"] = {str(seed): process.node for seed, process in placed.items()}
+        summary["seed_failures"] = {str(s): p.failure for s, p in placed.items() if p.failure is not None}
     atomic_write_json(run_dir / "aggregate.json", summary)
     return summary
 

@@ -5,7 +5,7 @@ from fastapi import APIRouter, Request
 from server import __version__
 from server.api.deps import SettingsDep, SupervisorDep, ViewerDep
 from server.api.responses import AUTH
-from server.schemas import Health, Me
+from server.schemas import Health, Me, NotificationsHealth
 
 router = APIRouter(tags=["service"])
 
@@ -20,6 +20,9 @@ async def health(request: Request, settings: SettingsDep, supervisor: Supervisor
     # its own when it takes over (Supervisor.upkeep).
     if viewer["rerun"] == "down" and state.role != "standby":
         problems.append(f"the live Rerun viewer is down: {viewer['reason']}; recordings are still written")
+    notifier = request.app.state.notifier
+    if notifier.problem is not None:
+        problems.append(notifier.problem)
     return Health(
         status="degraded" if problems else "ok",
         version=__version__,
@@ -29,6 +32,7 @@ async def health(request: Request, settings: SettingsDep, supervisor: Supervisor
         supervisor=state.role,  # type: ignore[arg-type]
         supervisor_holder=state.holder,
         rerun_viewer=viewer["rerun"],
+        notifications=NotificationsHealth.model_validate(notifier.status()),
         problems=problems,
     )
 

@@ -15,19 +15,20 @@ from fastapi.exceptions import RequestValidationError
 from fastapi.responses import FileResponse, RedirectResponse, Response
 from fastapi.sse import EventSourceResponse, ServerSentEvent
 from sqlalchemy.exc import OperationalError, SQLAlchemyError
+from sqlalchemy.orm.exc import StaleDataError
 
 from server.api.deps import OperatorDep, SessionDep, SettingsDep, SupervisorDep, ViewerDep
 from server.api.errors import SUBMIT_ERRORS, storage_error
 from server.api.responses import AUTH, CONFLICT, NOT_FOUND, UNAVAILABLE
-from server.jobs import channel
+from server.jobs import channel, trained_policies
 from server.jobs.broadcast import ALL_JOBS
 from server.jobs.metrics import job_metrics
-from server.jobs.params import JobKind, PolicyRefError, validate_params
+from server.jobs.params import JobKind, PolicyRefError, TrainedPolicyRef, validate_params
 from server.jobs.states import ACTIVE, TERMINAL, IllegalTransition, JobState
-from server.jobs.store import create_job, list_events, list_jobs
+from server.jobs.store import JOB_DETAILS, JobFilter, change_details, create_job, list_events, list_jobs
 from server.models import Job
 from server.robots import UnknownRobot
-from server.schemas import JobCreate, JobEventPublic, JobFile, JobPublic, JobsPublic
+from server.schemas import JobCreate, JobEventPublic, JobFile, JobPublic, JobsPublic, JobUpdate
 from server.telemetry import RECORDING
 
 router = APIRouter(prefix="/jobs", tags=["jobs"], responses=AUTH)
@@ -52,16 +53,8 @@ def submit_job(
 ) -> JobPublic:
     """Submit a training, scraping or evaluation job; it is queued and starts when a slot is free."""
 
-    def policy_of(job_id: str) -> Path | str:
-        job = session.get(Job, job_id)
-        if job is None or job.kind != JobKind.train.value:
-            return f"no training job {job_id!r}: use the id of a finished training job"
-        path = Path(job.run_dir) / "policy.zip"
-        if job.params.get("seeds"):
-            return f"job {job_id} is an experiment over seeds: evaluate one seed's policy.zip from its files"
-        if not path.exists():
-            return f"training job {job_id} has no policy.zip yet (state {job.state})"
-        return path
+    def policy_of(ref: TrainedPolicyRef) -> Path | str:
+        return trained_policies.resolve(session, ref)
 
     kind = JobKind(body.kind)
     try:
@@ -79,7 +72,14 @@ def submit_job(
         pinned = {**robot.public(), "digest": robot.digest()} if robot is not None else None
         exclusive = robot.name if robot is not None and robot.exclusive else None
         job = create_job(
-            session, kind.value, public, who.who, settings.jobs_dir.resolve(), robot=exclusive, robot_entry=pinned
+            session,
+            kind.value,
+            public,
+            who.who,
+            settings.jobs_dir.resolve(),
+            robot=exclusive,
+            robot_entry=pinned,
+            details=body.model_dump(include=set(JOB_DETAILS)),
         )
         run_dir = Path(job.run_dir)
         channel.write_job_file(run_dir, job.id, job.kind, worker, robot.for_worker() if robot else None)
@@ -96,29 +96,90 @@ def submit_job(
     return JobPublic.of(job, request.app.state.viewers)
 
 
+def _query_error(field: str, message: str, value: Any = None) -> RequestValidationError:
+    problem = {"loc": ["query", field], "msg": message, "type": "value_error"}
+    if value is not None and len(str(value)) <= 200:
+        problem["input"] = value
+    return RequestValidationError([problem])
+
+
+def _choices(field: str, given: list[str] | None, allowed: type[JobKind] | type[JobState]) -> tuple[str, ...]:
+    """Each value of a repeated (or comma-separated) filter, checked against ``allowed``."""
+    values = [part.strip() for item in given or [] for part in item.split(",") if part.strip()]
+    names = [member.value for member in allowed]
+    for value in values:
+        if value not in names:
+            raise _query_error(field, f"{field} must be one or several of {', '.join(names)}, not {value!r}", value)
+    return tuple(dict.fromkeys(values))
+
+
+def _moment(field: str, value: str | None) -> datetime | None:
+    """An ISO 8601 date and time with its time zone; a 422 that says what to write otherwise."""
+    if value is None or not value.strip():
+        return None
+    example = "e.g. 2026-05-01T08:00:00Z or 2026-05-01T10:00:00+02:00"
+    try:
+        moment = datetime.fromisoformat(value.strip())
+    except ValueError as err:
+        message = f"{field} must be an ISO 8601 date and time with its time zone, {example}"
+        raise _query_error(field, message, value) from err
+    if moment.tzinfo is None or moment.utcoffset() is None:
+        raise _query_error(
+            field, f"{field} must say its time zone (Z for UTC, or an offset such as +02:00), {example}", value
+        )
+    return moment.astimezone(UTC)
+
+
 @router.get("", response_model=JobsPublic)
 async def read_jobs(
     request: Request,
     session: SessionDep,
     _: ViewerDep,
-    kind: JobKind | None = None,
-    state: JobState | None = None,
+    kind: Annotated[
+        list[str] | None, Query(description="train, scrape or evaluate; repeat (or comma-separate) for several.")
+    ] = None,
+    state: Annotated[
+        list[str] | None, Query(description="A job state; repeat (or comma-separate) for several.")
+    ] = None,
+    q: Annotated[
+        str | None, Query(max_length=200, description="Text in the name, sample, notes or id (any case).")
+    ] = None,
+    name: Annotated[str | None, Query(max_length=200, description="Text in the name (any case).")] = None,
+    sample: Annotated[str | None, Query(max_length=200, description="Text in the sample id (any case).")] = None,
+    since: Annotated[
+        str | None,
+        Query(
+            max_length=64, description="Submitted at or after: ISO 8601 with a time zone, e.g. 2026-05-01T08:00:00Z."
+        ),
+    ] = None,
+    until: Annotated[
+        str | None, Query(max_length=64, description="Submitted at or before: ISO 8601 with a time zone.")
+    ] = None,
     limit: Annotated[int, Query(ge=1, le=1000)] = 100,
     offset: Annotated[int, Query(ge=0, le=2**31)] = 0,
 ) -> Response:
-    """Jobs, newest first, filtered by kind and state."""
+    """Jobs, newest first, filtered by kind, state, text, name, sample and submission time."""
+    where = JobFilter(
+        kinds=_choices("kind", kind, JobKind),
+        states=_choices("state", state, JobState),
+        q=(q or "").strip() or None,
+        name=(name or "").strip() or None,
+        sample=(sample or "").strip() or None,
+        since=_moment("since", since),
+        until=_moment("until", until),
+    )
+    if where.since is not None and where.until is not None and where.since > where.until:
+        raise _query_error("until", "until is before since: swap them, or widen the range")
 
     def render() -> bytes:
-        jobs, count = list_jobs(
-            session, kind.value if kind else None, state.value if state else None, limit=limit, offset=offset
-        )
+        jobs, count = list_jobs(session, where, limit=limit, offset=offset)
         return (
             JobsPublic(items=[JobPublic.of(job, request.app.state.viewers) for job in jobs], count=count)
             .model_dump_json()
             .encode()
         )
 
-    body = request.app.state.response_cache.get_or_render(("jobs", kind, state, limit, offset), render)
+    body = request.app.state.response_cache.get_or_render(("jobs", where, limit, offset), render)
     return Response(body, media_type="application/json")
 
 
@@ -131,6 +192,40 @@ async def read_job(request: Request, session: SessionDep, _: ViewerDep, job_id: 
 
     body = request.app.state.response_cache.get_or_render(("job", job_id), render)
     return Response(body, media_type="application/json")
+
+
+@router.patch("/{job_id}", responses={**NOT_FOUND, **UNAVAILABLE})
+def update_job(request: Request, session: SessionDep, who: OperatorDep, job_id: str, body: JobUpdate) -> JobPublic:
+    """Change a job's name, sample or notes (those sent; null clears one); each change is an event."""
+    changes = body.model_dump(include=body.model_fields_set)
+    if not changes:
+        raise RequestValidationError(
+            [{"loc": ["body"], "msg": f"send at least one of {', '.join(JOB_DETAILS)}", "type": "value_error"}]
+        )
+    for _ in range(5):  # a compare-and-set on the row: the supervisor may write it meanwhile
+        job = get_job(session, job_id)
+        made = change_details(session, job, changes, who.who)
+        try:
+            session.commit()
+        except StaleDataError:
+            session.rollback()
+            continue
+        except SQLAlchemyError as err:
+            with contextlib.suppress(SQLAlchemyError):
+                session.rollback()
+            raise HTTPException(
+                status.HTTP_503_SERVICE_UNAVAILABLE,
+                f"the job store refused the change ({err.__class__.__name__}): try again",
+            ) from err
+        break
+    else:
+        raise HTTPException(status.HTTP_503_SERVICE_UNAVAILABLE, f"job {job_id} kept changing meanwhile: try again")
+    public = JobPublic.of(job, request.app.state.viewers)
+    if made:  # live pages and lists see it at once
+        item = {"type": "job", "job": public.model_dump(mode="json")}
+        request.app.state.broadcaster.publish(job.id, item)
+        request.app.state.broadcaster.publish(ALL_JOBS, item)
+    return public
 
 
 @router.post("/{job_id}/abort", responses={**NOT_FOUND, **CONFLICT, **UNAVAILABLE})

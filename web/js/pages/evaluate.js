@@ -4,7 +4,9 @@ import { get, TERMINAL } from "../api.js";
 import { fill, fmtNumber, fmtPercent, h } from "../dom.js";
 import { freezeLive, Stream, streamBadge } from "../live.js";
 import { loadMessageSchema, onMessages } from "../messages.js";
-import { eventLog, filesList, jobActions, jobHeader, startingWatch } from "../widgets.js";
+import { eventLog, filesList, jobActions, jobHeader, KIND_WORDS, startingWatch } from "../widgets.js";
+import { runAlerts } from "../alerts.js";
+import { viewersCard } from "./viewers.js";
 
 export async function evaluatePage(root, job) {
   let stream = null; // opened once the page is drawn; any handler may end it
@@ -14,9 +16,11 @@ export async function evaluatePage(root, job) {
   const actions = jobActions(job, { onDone: (next) => update(next), onError: (msg) => fill(errorBox, msg) });
   const resultNote = h("p", { class: "note", "data-testid": "evaluating" }, "Evaluating…");
   const resultCard = h("section", { class: "card wide", "aria-labelledby": "eval-result" }, h("h2", { id: "eval-result" }, "Result"), resultNote);
+  const alerts = runAlerts(job, { kindWords: KIND_WORDS.evaluate });
   const events = eventLog(job.id);
   const files = filesList(job.id);
-  fill(root, header.el, h("div", { class: "header-actions" }, actions.el), errorBox, h("div", { class: "cards" }, resultCard, events.el, files.el));
+  const viewers = viewersCard(job); // the Rerun recording of its episodes, where the job has one
+  fill(root, header.el, h("div", { class: "header-actions" }, actions.el), h("div", { class: "header-alerts" }, alerts.el), errorBox, h("div", { class: "cards" }, resultCard, viewers.el, events.el, files.el));
 
   // Until the run's first message: the worker is starting (the policy, the environment), not evaluating yet.
   const starting = startingWatch(job, (text) => {
@@ -56,6 +60,8 @@ export async function evaluatePage(root, job) {
     starting.job(next);
     header.update(next);
     actions.update(next);
+    viewers.update(next);
+    alerts.update(next);
     if (TERMINAL.has(next.state)) {
       stream?.end();
       status.update("ended");
@@ -74,5 +80,6 @@ export async function evaluatePage(root, job) {
   return () => {
     stream?.close();
     actions.dispose();
+    alerts.dispose();
   };
 }

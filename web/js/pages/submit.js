@@ -37,8 +37,8 @@ export async function submitPage(root, kind = "scrape") {
   );
   const spec = FORMS[kind] || FORMS.scrape;
   const form = new ParamForm(kind);
-  const [trained, shipped, robots] = await Promise.all([trainedPolicies(), shippedPolicies(), kind === "scrape" ? configuredRobots() : []]);
-  const policies = { trained, shipped };
+  const [listed, robots] = await Promise.all([listedPolicies(), kind === "scrape" ? configuredRobots() : []]);
+  const policies = { trained: await trainedPolicies(listed), shipped: listed.filter((p) => !p.name.startsWith("job:")) };
   const body = spec.build(form, policies, robots);
   const submit = h("button", { type: "submit", class: "primary", "data-testid": "submit" }, `Start ${spec.title.toLowerCase()}`);
   const writeNote = h("p", { class: "note", role: "note" });
@@ -47,6 +47,7 @@ export async function submitPage(root, kind = "scrape") {
     { class: "job-form", novalidate: true, "aria-labelledby": "form-title" },
     h("h2", { id: "form-title" }, `New ${spec.title.toLowerCase()}`),
     form.formError,
+    aboutSection(form, kind),
     body,
     h("div", { class: "actions sticky-actions" }, writeNote, submit),
   );
@@ -55,9 +56,11 @@ export async function submitPage(root, kind = "scrape") {
   el.addEventListener("submit", async (event) => {
     event.preventDefault();
     form.clearErrors();
+    const problems = form.problems();
+    if (problems.length) return form.showProblems(problems);
     submit.disabled = true;
     try {
-      const job = await post("/api/jobs", { kind, params: form.params() });
+      const job = await post("/api/jobs", { kind, ...form.topFields(), params: form.params() });
       location.hash = `#/jobs/${job.id}`;
     } catch (err) {
       form.showError(err instanceof ApiError ? err : new ApiError(0, err.message));
@@ -72,17 +75,23 @@ export async function submitPage(root, kind = "scrape") {
   });
 }
 
-async function trainedPolicies() {
+/** Policies of finished training jobs: single runs from the jobs list (`job:<id>`); an experiment's
+ * seeds (`job:<id>/seed:<n>`) and its best one (`job:<id>/best`) as GET /api/policies lists them. */
+async function trainedPolicies(listed) {
+  const fromPolicies = listed.filter((p) => p.name.startsWith("job:")).map((p) => [p.name, `${p.name} · ${p.description}`]);
+  let single = [];
   try {
     const { items } = await get("/api/jobs?kind=train&state=succeeded&limit=100");
-    return items.filter((job) => !job.params.seeds); // an experiment's seeds each have their own policy
+    single = items.filter((job) => !job.params.seeds).map((j) => [`job:${j.id}`, `job:${j.id} · ${j.name ? `${j.name}: ` : ""}${j.params.algo} on ${j.params.env_id.split("/").pop()}, ${j.params.steps} steps, by ${j.submitted_by}`]);
   } catch {
-    return [];
+    single = [];
   }
+  const seen = new Set(fromPolicies.map(([value]) => value));
+  return [...fromPolicies, ...single.filter(([value]) => !seen.has(value))];
 }
 
-/** The shipped policies by name (GET /api/policies): "default" names the one marked default. */
-async function shippedPolicies() {
+/** Every policy the service lists (GET /api/policies): shipped ones by name, trained ones as `job:…`. */
+async function listedPolicies() {
   try {
     return await get("/api/policies");
   } catch {
@@ -130,16 +139,75 @@ function more(summary, ...children) {
   return h("details", { class: "more" }, h("summary", {}, summary), h("div", { class: "grid-fields" }, children));
 }
 
+// The nested specs' fields in plain words. Lengths are typed in millimetres (`mm`: the API takes
+// metres); a field not listed here shows the schema's own title and description.
+const MM = 1000;
+const SPEC_FIELDS = {
+  VialSpec: {
+    inner_radius: { label: "Inner radius", hint: "Half the inside diameter of the vial.", mm: true },
+    wall_thickness: { label: "Glass wall thickness", hint: "", mm: true },
+    height: { label: "Height", hint: "From the vial's floor to its rim.", mm: true },
+    floor_thickness: { label: "Floor thickness", hint: "", mm: true },
+    mass: { label: "Mass (kg)", hint: "Matters only when the vial stands free." },
+    in_rack: { label: "Held in a rack", hint: "Unticked: the vial stands free on the bench and can topple." },
+    segments: { label: "Wall facets in the simulation", hint: "The round wall is simulated as this many flat facets; more is rounder and slower." },
+    friction: { label: "Glass friction", hint: "How much the glass grips the blade sideways (0: none)." },
+  },
+  ScraperSpec: {
+    length: { label: "Scraper length", hint: "From where the gripper holds it to the blade's tip.", mm: true },
+    blade_length: { label: "Blade length", hint: "At least 10 mm shorter than the scraper: the gripper needs room on the handle.", mm: true },
+    blade_width: { label: "Blade width", hint: "", mm: true },
+    blade_thickness: { label: "Blade thickness", hint: "", mm: true },
+    handle_radius: { label: "Handle radius", hint: "", mm: true },
+    mass: { label: "Mass (kg)", hint: "" },
+  },
+  PowderSpec: {
+    sectors: { label: "Map columns around the wall", hint: "How finely the powder map divides the wall around the vial." },
+    bands: { label: "Map rows up the wall", hint: "How finely the powder map divides the wall in height." },
+    z_min: { label: "Lowest powder height", hint: "Above the vial's floor; below the highest.", mm: true },
+    z_max: { label: "Highest powder height", hint: "Above the vial's floor; above the lowest.", mm: true },
+    contact_threshold: { label: "Force that removes powder (N)", hint: "The blade must press at least this hard to take powder off." },
+    removal_efficiency: { label: "Removed per sweep (fraction)", hint: "How much of the powder under the blade one sweep takes (0 to 1)." },
+    seed: { label: "Patches seed", hint: "Only for the patches profile: another number gives other patches." },
+  },
+};
+
 /** Every field of a nested spec (VialSpec, ScraperSpec, PowderSpec) under `prefix`. */
 function specFields(form, prefix, componentName, skip = []) {
   return propertyNames(componentName)
     .filter((name) => !skip.includes(name))
-    .map((name) => form.field(`${prefix}.${name}`, property(componentName, name), { label: humanise(name) }));
+    .map((name) => {
+      const words = SPEC_FIELDS[componentName]?.[name];
+      if (!words) return form.field(`${prefix}.${name}`, property(componentName, name), { label: humanise(name) });
+      return form.field(`${prefix}.${name}`, property(componentName, name), {
+        label: words.label,
+        hint: words.hint,
+        ...(words.mm ? { unit: "mm", scale: MM } : {}),
+      });
+    });
 }
 
 function humanise(name) {
   const text = name.replaceAll("_", " ").replace(/ n$/, " (N)").replace(/ s$/, " (s)").replace(/ deg$/, " (°)");
   return text[0].toUpperCase() + text.slice(1);
+}
+
+/** Name, sample and notes: what the run is, so that it can be found later (set on every job). */
+function aboutSection(form, kind) {
+  const what = { scrape: "run", train: "training", evaluate: "evaluation" }[kind] || "job";
+  const limit = (name) => {
+    try {
+      return property(`${kind[0].toUpperCase()}${kind.slice(1)}JobCreate`, name).maxLength;
+    } catch {
+      return undefined; // an older service without these fields: its 422 will say so
+    }
+  };
+  return section(
+    `About this ${what}`,
+    form.textField("name", { label: "Name", hint: "A few words to find it by, e.g. \"vial 12, second try\".", maxLength: limit("name") }),
+    form.textField("sample", { label: "Sample / vial id", hint: "As written on the vial or in the lab notebook.", maxLength: limit("sample") }),
+    form.textField("notes", { label: "Notes", hint: "Anything worth knowing later; operators can edit it afterwards.", multiline: true, maxLength: limit("notes") }),
+  );
 }
 
 function policySelect(form, policies, named) {
@@ -149,9 +217,9 @@ function policySelect(form, policies, named) {
     ...policies.shipped.map((p) => [p.name, `${p.name} · ${p.description}`]),
   ];
   const choices = [...shipped, ...named.choices];
-  const trained = policies.trained.map((j) => [`job:${j.id}`, `job:${j.id} · ${j.params.algo} on ${j.params.env_id.split("/").pop()}, ${j.params.steps} steps, by ${j.submitted_by}`]);
+  const trained = policies.trained;
   const p = { ...property(named.component, "policy"), type: "enum", enum: [...choices, ...trained].map(([v]) => v) };
-  const field = form.field("policy", p, { label: "Policy", hint: "A shipped policy, the scripted controller, or the policy of a finished training job." });
+  const field = form.field("policy", p, { label: "Policy", hint: "A shipped policy, the scripted controller, or what a finished training job learnt: for an experiment, any of its seeds or its best one." });
   field.classList.add("wide");
   const labels = Object.fromEntries([...choices, ...trained]);
   for (const option of field.input.options) option.textContent = labels[option.value] || option.value;
@@ -160,6 +228,11 @@ function policySelect(form, policies, named) {
 
 function scrapeForm(form, policies, robots) {
   const P = (name) => property("ScrapeParams", name);
+  const regions = form.field("regions", P("regions"), { label: "Regions around the wall", hint: "The wall is scraped in this many equal strips; the vial is turned between them." });
+  const passes = form.field("passes", P("passes"), { label: "Passes per region", hint: "How many times the blade sweeps each strip." });
+  const count = (field) => Number(field.input.value);
+
+  // Regions and passes count from 1 here, as on the run's page; the API counts from 0.
   const faultRows = h("div", { class: "rows", "data-testid": "faults" });
   let faults = 0;
   const addFault = () => {
@@ -167,19 +240,22 @@ function scrapeForm(form, policies, robots) {
     const row = h("div", { class: "row-fields", "data-fault": i });
     const F = (name) => property("StuckFault", name);
     const remove = h("button", { type: "button", class: "secondary small", "aria-label": `Remove stuck fault ${i + 1}` }, "Remove");
+    const counted = (p) => ({ ...p, min: 1, max: p.max === undefined ? undefined : p.max + 1 });
     row.append(
-      form.field(`faults.${i}.region`, F("region"), { label: "Region (from 0)", initial: 0, hint: "" }),
-      form.field(`faults.${i}.pass`, F("pass"), { label: "Pass (from 0)", initial: 0, hint: "" }),
-      form.field(`faults.${i}.after_steps`, F("after_steps"), { label: "After control steps" }),
+      form.field(`faults.${i}.region`, counted(F("region")), { label: "Region", initial: 1, hint: "Counted from 1, as on the run's page." }),
+      form.field(`faults.${i}.pass`, counted(F("pass")), { label: "Pass", initial: 1, hint: "Counted from 1." }),
+      form.field(`faults.${i}.after_steps`, F("after_steps"), { label: "After control steps", hint: "How far into the pass it jams." }),
       remove,
     );
     row.querySelector("input")?.focus();
     // Each row's fields are read together below, as the list `faults`.
     for (const key of ["region", "pass", "after_steps"]) form.readers.delete(`faults.${i}.${key}`);
+    const fromOne = (value) => (Number.isInteger(value) ? value - 1 : value);
+    row.faultIndex = i;
     row.readFault = () => ({
       kind: "stuck",
-      region: numberOf(row, `faults.${i}.region`),
-      pass: numberOf(row, `faults.${i}.pass`),
+      region: fromOne(numberOf(row, `faults.${i}.region`)),
+      pass: fromOne(numberOf(row, `faults.${i}.pass`)),
       after_steps: numberOf(row, `faults.${i}.after_steps`),
     });
     remove.addEventListener("click", () => {
@@ -192,27 +268,79 @@ function scrapeForm(form, policies, robots) {
   const addButton = h("button", { type: "button", class: "secondary", onclick: addFault }, "Add a stuck scraper");
   const faultsError = h("p", { class: "field-error", "data-error-for": "faults" });
   form.value("faults", () => [...faultRows.children].map((row) => row.readFault()));
-  form.target("faults", faultsError, addButton);
+  form.target("faults", faultsError, addButton, { label: "Simulated faults" });
 
-  const onlyRegions = form.field("only_regions", { ...P("only_regions"), type: "string" }, { label: "Only these regions (from 0)", hint: "Numbers separated by spaces or commas; empty: every region." });
-  form.value("only_regions", () => parseIntList(onlyRegions.input.value));
+  const onlyRegions = form.field("only_regions", { ...P("only_regions"), type: "string" }, { label: "Only these regions", hint: "Region numbers counted from 1, separated by spaces or commas; empty: every region." });
+  form.value("only_regions", () => {
+    const list = parseIntList(onlyRegions.input.value);
+    return list && list.map((n) => (Number.isInteger(n) ? n - 1 : n));
+  });
+
+  // What the service checks across fields, asked here first so that it shows at the field.
+  form.check(() => {
+    const problems = [];
+    const nRegions = count(regions);
+    const nPasses = count(passes);
+    const seen = new Map();
+    for (const row of faultRows.children) {
+      const i = row.faultIndex;
+      const region = numberOf(row, `faults.${i}.region`);
+      const pass = numberOf(row, `faults.${i}.pass`);
+      if (region === undefined) problems.push({ path: `faults.${i}.region`, msg: "Give the region the scraper jams in." });
+      else if (Number.isInteger(nRegions) && Number.isInteger(region) && (region < 1 || region > nRegions))
+        problems.push({ path: `faults.${i}.region`, msg: `There is no region ${region}: this run has ${nRegions} region${nRegions === 1 ? "" : "s"} (1 to ${nRegions}).` });
+      if (pass === undefined) problems.push({ path: `faults.${i}.pass`, msg: "Give the pass the scraper jams in." });
+      else if (Number.isInteger(nPasses) && Number.isInteger(pass) && (pass < 1 || pass > nPasses))
+        problems.push({ path: `faults.${i}.pass`, msg: `There is no pass ${pass}: each region has ${nPasses} pass${nPasses === 1 ? "" : "es"} (1 to ${nPasses}).` });
+      const key = `${region}/${pass}`;
+      if (region !== undefined && pass !== undefined && seen.has(key))
+        problems.push({ path: `faults.${i}.region`, msg: `Region ${region}, pass ${pass} already has a stuck scraper: give each place once.` });
+      seen.set(key, i);
+    }
+    const listed = parseIntList(onlyRegions.input.value) || [];
+    const outside = listed.filter((n) => Number.isInteger(n) && Number.isInteger(nRegions) && (n < 1 || n > nRegions));
+    const twice = listed.filter((n, k) => listed.indexOf(n) !== k);
+    if (outside.length) problems.push({ path: "only_regions", msg: `There is no region ${outside.join(", ")}: this run has regions 1 to ${nRegions}.` });
+    else if (twice.length) problems.push({ path: "only_regions", msg: `Region ${[...new Set(twice)].join(", ")} is listed twice: list each region once.` });
+    return problems;
+  });
+  form.check(() => {
+    const low = form.readers.get("powder.z_min")?.();
+    const high = form.readers.get("powder.z_max")?.();
+    if (Number.isFinite(low) && Number.isFinite(high) && low >= high)
+      return [{ path: "powder.z_max", msg: `The highest powder height (${toMm(high)} mm) must be above the lowest (${toMm(low)} mm).` }];
+    return [];
+  });
+  form.check(() => {
+    const tool = form.readers.get("scraper.length")?.();
+    const blade = form.readers.get("scraper.blade_length")?.();
+    if (Number.isFinite(tool) && Number.isFinite(blade) && blade > tool - 0.01 + 1e-9)
+      return [{ path: "scraper.blade_length", msg: `The blade (${toMm(blade)} mm) must be at least 10 mm shorter than the scraper (${toMm(tool)} mm): the gripper needs room on the handle.` }];
+    return [];
+  });
+  // The same refusals, should the service give them (an older dashboard's checks, another client's rules).
+  form.locate(/^fault at region/, "faults");
+  form.locate(/more than one fault/, "faults");
+  form.locate(/^only_regions/, "only_regions");
+  form.locate(/z_min .* must be below z_max/, "powder.z_max");
+  form.locate(/^blade_length/, "scraper.blade_length");
 
   return [
     section(
       "Run",
       robotSelect(form, robots),
       policySelect(form, policies, { component: "ScrapeParams", choices: [["scripted", "scripted · the controller without learning"]] }),
-      form.field("regions", P("regions"), { label: "Regions around the wall" }),
-      form.field("passes", P("passes"), { label: "Passes per region" }),
-      form.field("force_limit_n", P("force_limit_n"), { label: "|Fz| limit (N)" }),
-      form.field("total_force_limit_n", P("total_force_limit_n"), { label: "|F| limit (N)", hint: "Empty: no limit on the total force." }),
-      form.field("press_force_n", P("press_force_n"), { label: "Press force cap (N)", hint: "Normal force the controller lets the policy press with; empty: no cap." }),
-      form.field("powder_target", P("powder_target"), { label: "Powder target (fraction)", hint: "A run that recovers less still succeeds, marked \"target not met\"." }),
+      regions,
+      passes,
+      form.field("force_limit_n", P("force_limit_n"), { label: "Pressing force limit (N)", hint: "A pass stops when the blade presses into the wall harder than this." }),
+      form.field("total_force_limit_n", P("total_force_limit_n"), { label: "Total force limit (N)", hint: "A pass stops when the force in any direction exceeds this; empty: no such limit." }),
+      form.field("press_force_n", P("press_force_n"), { label: "Press force cap (N)", hint: "How hard the controller lets the policy press; empty: no cap." }),
+      form.field("powder_target", P("powder_target"), { label: "Powder target (fraction)", hint: "The share of the powder to recover, 0 to 1 (0.95: 95 %). A run that recovers less still succeeds, marked \"target not met\"." }),
     ),
     section(
       "Which regions",
       form.field("region_selection", P("region_selection"), { label: "Region selection", hint: "all: every region; powder: only regions that still hold powder." }),
-      form.field("powder_threshold", P("powder_threshold"), { label: "Clean below (fraction left)" }),
+      form.field("powder_threshold", P("powder_threshold"), { label: "Clean below (fraction left)", hint: "A region counts as clean when less than this share of its powder is left (0.02: 2 %)." }),
       onlyRegions,
     ),
     section(
@@ -220,8 +348,8 @@ function scrapeForm(form, policies, robots) {
       form.field("powder.profile", property("PowderSpec", "profile"), { label: "Powder profile", hint: "full: all round; one_side: half the wall; patches: random patches." }),
       more("More powder settings", specFields(form, "powder", "PowderSpec", ["profile"])),
     ),
-    section("Vial (lengths in metres)", more("Vial geometry: a 20 mL scintillation vial by default", specFields(form, "vial", "VialSpec"))),
-    section("Scraper (lengths in metres)", more("Scraper geometry", specFields(form, "scraper", "ScraperSpec"))),
+    section("Vial", more("Vial size (millimetres): a 20 mL scintillation vial by default", specFields(form, "vial", "VialSpec"))),
+    section("Scraper", more("Scraper size (millimetres)", specFields(form, "scraper", "ScraperSpec"))),
     h(
       "fieldset",
       {},
@@ -230,7 +358,12 @@ function scrapeForm(form, policies, robots) {
       faultRows,
       faultsError,
       addButton,
-      more("Safety settings", form.field("stuck_timeout_s", P("stuck_timeout_s"), { label: "Stuck after (simulated s)" }), form.field("topple_angle_deg", P("topple_angle_deg"), { label: "Toppled beyond (°)" }), form.field("seed", P("seed"), { label: "Seed" })),
+      more(
+        "Safety settings",
+        form.field("stuck_timeout_s", P("stuck_timeout_s"), { label: "Stuck after (simulated s)", hint: "How long the scraper may fail to come out before the run asks for help." }),
+        form.field("topple_angle_deg", P("topple_angle_deg"), { label: "Toppled beyond (°)", hint: "A vial tilted further than this counts as toppled: the run stops." }),
+        form.field("seed", P("seed"), { label: "Seed", hint: "Another number gives another random start; the same number repeats a run." }),
+      ),
     ),
   ];
 }
@@ -242,15 +375,18 @@ function numberOf(row, path) {
   return Number.isFinite(Number(text)) ? Number(text) : text;
 }
 
+const metres = (mm) => (Number.isFinite(mm) ? Number((mm / MM).toPrecision(12)) : mm);
+const toMm = (metres) => Number((metres * MM).toPrecision(10));
+
 function trainForm(form) {
   const P = (name) => property("TrainParams", name);
   const env = form.field("env_id", P("env_id"), { label: "Task" });
   for (const option of env.input.options) option.textContent = Object.fromEntries(ENVS)[option.value] || option.value;
   env.classList.add("wide");
-  const preset = form.field("preset", P("preset"), { label: "Preset", hint: "Hyperparameters (workflows/training/hyperparams.yml)." });
+  const preset = form.field("preset", P("preset"), { label: "Preset", hint: "The learning settings to start from: cpu for this machine, paper for the paper's." });
   for (const option of preset.input.options) option.textContent = Object.fromEntries(PRESETS)[option.value] || option.value;
   const steps = form.field("steps", P("steps"), { label: "Steps per seed" });
-  const seeds = form.field("seeds", { ...P("seeds"), type: "string" }, { label: "Seeds", initial: "0", hint: "One seed: a single run; several (e.g. 0 1 2): an experiment with mean ± s.e. curves." });
+  const seeds = form.field("seeds", { ...P("seeds"), type: "string" }, { label: "Seeds", initial: "0", hint: "One seed: a single run; several (e.g. 0 1 2): an experiment, its curves averaged over the seeds." });
   // One seed is a plain run (its policy can be scraped with); several make an experiment.
   form.readers.delete("seeds");
   form.value("seeds", () => {
@@ -261,7 +397,13 @@ function trainForm(form) {
     const list = parseIntList(seeds.input.value);
     return list && list.length === 1 ? list[0] : undefined;
   });
-  form.target("seed", seeds.querySelector(".field-error"), seeds.input);
+  form.target("seed", seeds.querySelector(".field-error"), seeds.input, { label: "Seeds" });
+  form.check(() => {
+    const list = parseIntList(seeds.input.value) || [];
+    const twice = [...new Set(list.filter((n, k) => list.indexOf(n) !== k))];
+    return twice.length ? [{ path: "seeds", msg: `Seed ${twice.join(", ")} is given twice: list each seed once.` }] : [];
+  });
+  form.locate(/^seeds must be distinct/, "seeds");
 
   const curriculum = curriculumEditor(form, () => Number(steps.input.value) || 1);
   return [
@@ -288,7 +430,7 @@ function curriculumEditor(form, totalSteps) {
     const row = h("fieldset", { class: "stage", "data-stage": i }, h("legend", {}, `Stage ${i + 1}`));
     const triple = (key, values) =>
       ["x", "y", "z"].map((axis, a) =>
-        form.field(`curriculum.${i}.start.${key}.${a}`, { type: "number", title: `Start ${key} ${axis} (m)` }, { initial: values[a], hint: "" }),
+        form.field(`curriculum.${i}.start.${key}.${a}`, { type: "number", title: `Start ${key === "low" ? "from" : "to"} ${axis}` }, { initial: values[a], hint: "", unit: "mm", scale: MM }),
       );
     const fields = h(
       "div",
@@ -307,7 +449,7 @@ function curriculumEditor(form, totalSteps) {
       form.forget(`curriculum.${i}`);
       row.remove();
     });
-    row.append(h("p", { class: "hint" }, "Episodes start anywhere in the box low..high, relative to the vial's floor centre."), fields, startError, remove);
+    row.append(h("p", { class: "hint" }, "Episodes start anywhere in this box, in millimetres from the centre of the vial's floor (z: up)."), fields, startError, remove);
     // The stage list is read as a whole below; the per-field readers only serve error placement.
     for (const key of [...form.readers.keys()]) if (key.startsWith(`curriculum.${i}.`)) form.readers.delete(key);
     row.readStage = () => {
@@ -319,7 +461,7 @@ function curriculumEditor(form, totalSteps) {
         name: row.querySelector(`[name="curriculum.${i}.name"]`).value.trim(),
         max_steps: get("max_steps"),
         promote_at: get("promote_at"),
-        start: { low: [0, 1, 2].map((a) => get(`start.low.${a}`)), high: [0, 1, 2].map((a) => get(`start.high.${a}`)) },
+        start: { low: [0, 1, 2].map((a) => metres(get(`start.low.${a}`))), high: [0, 1, 2].map((a) => metres(get(`start.high.${a}`))) },
       };
     };
     stagesBox.insertBefore(row, addButton);

@@ -6,7 +6,9 @@ import { fill, fmtDuration, fmtNumber, fmtPercent, h, throttle } from "../dom.js
 import { lineChart } from "../chart.js";
 import { freezeLive, liveValue, Stream, streamBadge } from "../live.js";
 import { loadMessageSchema, onMessages } from "../messages.js";
-import { eventLog, filesList, jobActions, jobHeader, progressBar, startingNotice, startingWatch } from "../widgets.js";
+import { eventLog, filesList, jobActions, jobHeader, KIND_WORDS, progressBar, startingNotice, startingWatch } from "../widgets.js";
+import { runAlerts } from "../alerts.js";
+import { viewersCard } from "./viewers.js";
 
 const SEED_COLORS = ["#1f5fbf", "#b3261e", "#1b7a3a", "#8a4f00", "#6b1fa3", "#00707a", "#a3004f", "#4d5b00"];
 const MEAN_COLOR = "#111111";
@@ -17,6 +19,7 @@ export async function trainPage(root, job) {
   const header = jobHeader(job, status.el);
   const errorBox = h("div", { class: "form-error", role: "alert" });
   const actions = jobActions(job, { onDone: (next) => update(next), onError: (msg) => fill(errorBox, msg) });
+  const alerts = runAlerts(job, { kindWords: KIND_WORDS.train });
 
   const steps = liveValue("–", { "data-testid": "steps" });
   const rate = liveValue("–", { "data-testid": "steps-per-s" });
@@ -35,11 +38,12 @@ export async function trainPage(root, job) {
     seedsTable,
   );
 
-  const successChart = lineChart({ title: "Evaluation success rate over training steps", xLabel: "environment steps (per seed)", yLabel: "success rate (%)", emptyText: "No evaluation yet" });
-  const returnChart = lineChart({ title: "Mean evaluation return over training steps", xLabel: "environment steps (per seed)", yLabel: "mean return", emptyText: "No evaluation yet" });
+  const successChart = lineChart({ title: "Evaluation success rate over training steps", xLabel: "environment steps (per seed)", yLabel: "success rate (%)", emptyText: "No evaluation yet", xName: "steps" });
+  const returnChart = lineChart({ title: "Mean evaluation return over training steps", xLabel: "environment steps (per seed)", yLabel: "mean return", emptyText: "No evaluation yet", xName: "steps" });
   const seedCount = (job.params.seeds || [job.params.seed]).length;
   const explain = seedCount > 1 ? `Thin lines: each of the ${seedCount} seeds; thick line: their mean, shaded ± one standard error.` : "One seed.";
   const metricsAge = liveValue("");
+  metricsAge.el.classList.add("moment"); // when the curves were fetched: evaluations come minutes apart, the curves are not stale between them
   const chartsCard = h(
     "section",
     { class: "card wide", "aria-labelledby": "curves-title", "data-testid": "curves" },
@@ -52,8 +56,9 @@ export async function trainPage(root, job) {
   const files = filesList(job.id, { title: "All files", filter: (f) => !f.path.endsWith(".zip") });
   files.el.classList.add("wide");
   const events = eventLog(job.id);
+  const viewers = viewersCard(job); // the Rerun recording of its evaluations, where the job has one
 
-  fill(root, header.el, h("div", { class: "header-actions" }, actions.el), errorBox, h("div", { class: "cards" }, progressCard, stagesCard, chartsCard, models.el, events.el, files.el));
+  fill(root, header.el, h("div", { class: "header-actions" }, actions.el), h("div", { class: "header-alerts" }, alerts.el), errorBox, h("div", { class: "cards" }, progressCard, stagesCard, chartsCard, models.el, events.el, viewers.el, files.el));
 
   // Until the run's first message its panels say that the worker is starting (torch, the
   // environments: seconds), not that there is no evaluation.
@@ -104,6 +109,8 @@ export async function trainPage(root, job) {
     starting.job(next);
     header.update(next);
     actions.update(next);
+    viewers.update(next);
+    alerts.update(next);
     onProgress(next.progress || {}, next.progress?.t);
     if (TERMINAL.has(next.state)) {
       // The last progress record's speed is that of its final moment (often 0): the average says more.
@@ -145,6 +152,7 @@ export async function trainPage(root, job) {
   return () => {
     stream?.close();
     actions.dispose();
+    alerts.dispose();
   };
 }
 
@@ -157,12 +165,13 @@ function drawCurves(metrics, successChart, returnChart) {
       color: SEED_COLORS[i % SEED_COLORS.length],
       width: many ? 1.25 : 2.5,
       markers: !many,
+      unit: scale === 100 ? "%" : "",
       points: data.evals.map((e) => [e.steps, e[key] * scale]),
     }));
     const mean = metrics.mean?.[key] || [];
     const bands = [];
     if (many && mean.length) {
-      series.push({ name: "mean ± s.e.", color: MEAN_COLOR, width: 3, markers: true, points: mean.map((m) => [m.steps, m.mean * scale]) });
+      series.push({ name: "mean ± s.e.", color: MEAN_COLOR, width: 3, markers: true, unit: scale === 100 ? "%" : "", points: mean.map((m) => [m.steps, m.mean * scale]) });
       bands.push({ color: MEAN_COLOR, points: mean.map((m) => [m.steps, (m.mean - m.stderr) * scale, (m.mean + m.stderr) * scale]) });
     }
     return { series, bands };

@@ -1,24 +1,56 @@
-// The 3D view (viser) and the Rerun viewer of a job, embedded, with links to open them in a tab,
-// and the .rrd recording to download. They come from job.viewers, which the service fills when
-// telemetry is on; every entry may be null (or viewers absent on an older service).
+// The 3D view (viser) and the Rerun viewer of a job, with links to open them in a tab, and the .rrd
+// recording to download. They come from job.viewers, which the service fills when telemetry is on;
+// every entry may be null (or viewers absent on an older service).
+//
+// The viewers load only when asked ("Show 3D view"): each is a large WebGL page (Rerun's is a 43 MB
+// wasm) that a chemist watching forces does not need, and a loaded viewer grabs the keyboard (the
+// Rerun viewer focuses its canvas once it starts, and keeps Tab for itself). So an embedded viewer
+// gets the focus only when a person clicks into it or tabs into it, and Tab / Shift+Tab always lead
+// out of it again (`guardFocus`).
 
 import { fill, h } from "../dom.js";
 
+const FINISHED = ["succeeded", "failed", "aborted"];
+
 export function viewersCard(job) {
   const body = h("div", { class: "viewers" });
-  const el = h("section", { class: "card wide", "aria-labelledby": "viewers-title", "data-testid": "viewers" }, h("h2", { id: "viewers-title" }, "3D view and recording"), body);
+  const toggle = h("button", { type: "button", class: "secondary", "aria-expanded": "false", "data-testid": "show-viewers" }, "Show 3D view");
+  const note = h("p", { class: "hint" }, "The 3D view loads when you ask for it (a large page, drawn in your browser).");
+  const controls = h("div", { class: "viewer-controls" }, toggle, note);
+  const el = h("section", { class: "card wide", "aria-labelledby": "viewers-title", "data-testid": "viewers" }, h("h2", { id: "viewers-title" }, "3D view and recording"), controls, body);
   let shown = null;
+  let open = false;
+  let current = job;
+  const guards = [];
+
+  toggle.addEventListener("click", () => {
+    open = !open;
+    shown = null;
+    render(current);
+  });
 
   function update(next) {
+    current = next;
+    render(next);
+  }
+
+  function render(next) {
     const viewers = next.viewers || {};
-    const finished = ["succeeded", "failed", "aborted"].includes(next.state);
-    const key = JSON.stringify([viewers.viser, viewers.rerun, viewers.recording, finished]);
+    const finished = FINISHED.includes(next.state);
+    const key = JSON.stringify([viewers.viser, viewers.rerun, viewers.recording, finished, open]);
     if (key === shown) return; // re-creating an iframe would reload the viewer
     shown = key;
+    for (const dispose of guards.splice(0)) dispose();
     const parts = [];
     const embeds = [];
-    if (viewers.viser) embeds.push(embed("viser", viewers.viser, finished ? "3D replay (viser): drag the time slider to go through the run" : "Live 3D view (viser)"));
-    if (viewers.rerun) embeds.push(embed("rerun", viewers.rerun, finished ? "Rerun viewer: the recording of the run" : "Rerun viewer, live"));
+    const viewable = Boolean(viewers.viser || viewers.rerun);
+    controls.hidden = !viewable;
+    toggle.textContent = open ? "Hide 3D view" : "Show 3D view";
+    toggle.setAttribute("aria-expanded", String(open));
+    note.hidden = open;
+    if (viewers.viser) embeds.push(embed("viser", viewers.viser, finished ? "3D replay (viser): drag the time slider to go through the run" : "Live 3D view (viser)", open));
+    if (viewers.rerun) embeds.push(embed("rerun", viewers.rerun, finished ? "Rerun viewer: the recording of the run" : "Rerun viewer, live", open));
+    if (open) for (const figure of embeds) guards.push(guardFocus(figure.querySelector("iframe"), toggle));
     if (viewers.recording) {
       parts.push(
         h(
@@ -31,7 +63,7 @@ export function viewersCard(job) {
         ),
       );
     }
-    if (embeds.length) parts.unshift(h("div", { class: "viewer-grid" }, embeds));
+    if (embeds.length) parts.unshift(h("div", { class: open ? "viewer-grid" : "viewer-links" }, embeds));
     if (!parts.length) {
       parts.push(
         h(
@@ -50,11 +82,83 @@ export function viewersCard(job) {
   return { el, update };
 }
 
-function embed(name, url, title) {
+/** A viewer: its title and "open in a new tab" link, and its frame once the viewers are shown. */
+function embed(name, url, title, withFrame) {
   return h(
     "figure",
     { class: "viewer", "data-viewer": name },
     h("figcaption", {}, title, " · ", h("a", { href: url, target: "_blank", rel: "noopener", "data-testid": `open-${name}` }, "open in a new tab")),
-    h("iframe", { src: url, title, loading: "lazy", allow: "fullscreen", "data-testid": `iframe-${name}` }),
+    withFrame ? h("iframe", { src: url, title, allow: "fullscreen", "data-testid": `iframe-${name}` }) : null,
   );
+}
+
+// What the person did last, in the dashboard itself: a frame that takes the focus without either
+// (its page's own script) is sent back.
+let tabbedAt = -Infinity;
+let lastFocused = null;
+const guarded = new Map(); // frame -> where its stolen focus goes when nothing had the focus before
+document.addEventListener("keydown", (event) => {
+  if (event.key === "Tab") tabbedAt = performance.now();
+}, true);
+document.addEventListener("focusin", (event) => {
+  if (!(event.target instanceof HTMLIFrameElement)) lastFocused = event.target;
+});
+// A frame's script that focuses its page moves the focus out of the dashboard without a focus
+// event on the frame here: the dashboard's window only blurs.
+window.addEventListener("blur", () => {
+  setTimeout(() => {
+    const frame = document.activeElement;
+    if (!guarded.has(frame)) return;
+    const clicked = frame.matches(":hover");
+    const tabbed = performance.now() - tabbedAt < 1000;
+    if (clicked || tabbed) return;
+    const back = lastFocused?.isConnected && !lastFocused.closest("[hidden]") ? lastFocused : guarded.get(frame);
+    back.focus({ preventScroll: true });
+  });
+});
+
+const TABBABLE = "a[href], button:not(:disabled), input:not(:disabled), select:not(:disabled), textarea:not(:disabled), iframe, summary, [tabindex]:not([tabindex='-1'])";
+
+/** The element Tab (or Shift+Tab, `back`) reaches after `from` in the dashboard. */
+function neighbour(from, back) {
+  const all = [...document.querySelectorAll(TABBABLE)].filter((el) => el.getClientRects().length && !el.closest("[hidden], [inert]"));
+  const at = all.indexOf(from);
+  return back ? all[at - 1] : all[at + 1];
+}
+
+/**
+ * Keep `frame` from taking the keyboard: focus that enters it neither by a click (the pointer over
+ * it) nor by Tab goes back where it was (or to `fallback`); in a frame of the dashboard's own
+ * origin (the Rerun viewer), Tab and Shift+Tab leave it for the dashboard's next or previous
+ * control. Returns a function that removes the guard.
+ */
+function guardFocus(frame, fallback) {
+  // The frame's page keeps Tab for itself (egui does): take it back before its page sees it.
+  const onFrameKey = (event) => {
+    if (event.key !== "Tab") return;
+    event.preventDefault();
+    event.stopImmediatePropagation();
+    tabbedAt = performance.now();
+    (neighbour(frame, event.shiftKey) || fallback).focus();
+  };
+  let frameWindow = null;
+  const onLoad = () => {
+    try {
+      frameWindow = frame.contentWindow;
+      frameWindow.addEventListener("keydown", onFrameKey, true);
+    } catch {
+      frameWindow = null; // another origin (viser's port): its page lets Tab leave by itself
+    }
+  };
+  guarded.set(frame, fallback);
+  frame.addEventListener("load", onLoad);
+  return () => {
+    guarded.delete(frame);
+    frame.removeEventListener("load", onLoad);
+    try {
+      frameWindow?.removeEventListener("keydown", onFrameKey, true);
+    } catch {
+      // gone with its frame
+    }
+  };
 }

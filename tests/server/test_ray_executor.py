@@ -1,0 +1,152 @@
+"""The Ray executor on a real cluster on loopback (tests/server/conftest.py's ``ray_cluster``): robots
+as the cluster's resources, the robots' nodes in ``GET /api/robots``, a lost node.
+
+The supervision tests (test_supervision.py) run on this executor too; these are what only a cluster
+has. The robot is a real franky-sim rig process; its node is the cluster's second node.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from contextlib import contextmanager
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import pytest
+import yaml
+
+pytest.importorskip("ray", reason="the Ray executor's tests need Ray: pip install -e '.[ray]'")
+from tests.server.conftest import RAY_ROBOT, STUCK_SCRAPE, Api, make_settings, running_service, wait_for
+from tests.server.test_training_jobs import TINY
+
+if TYPE_CHECKING:
+    from workflows.robots.franka.launch import LoopbackRig
+
+NOWHERE = "panda-nowhere"  # configured in the service, held by no node
+
+
+@pytest.fixture(scope="module")
+def rig() -> Iterator[LoopbackRig]:
+    """The robot: a franky-sim rig process on a loopback address of its own."""
+    pytest.importorskip("franky_sim", reason="the robot of these tests is a franky-sim rig: pip install -e '.[franka]'")
+    from workflows.robots.franka.launch import start_loopback_rig, stop_rig
+
+    started = start_loopback_rig()
+    yield started
+    stop_rig(started.process)
+
+
+def robots_file(path: Path, rig: LoopbackRig, names: list[str]) -> Path:
+    config = rig.entry()["config"]
+    entries = [{"name": name, "kind": "franka", "address": rig.host, "port": 1337, "config": config} for name in names]
+    path.write_text(yaml.safe_dump({"robots": entries}))
+    return path
+
+
+@contextmanager
+def ray_service(tmp_path: Path, cluster: Any, rig: LoopbackRig, robots: list[str]) -> Iterator[Api]:
+    settings = make_settings(
+        tmp_path / "data",
+        executor="ray",
+        ray_address=cluster.address,
+        robots=str(robots_file(tmp_path / "robots.yml", rig, robots)),
+        abort_grace_s=30.0,
+        ray_place_timeout_s=20.0,
+    )
+    with running_service(settings) as api:
+        yield api
+
+
+def one_region(robot: str, regions: int = 1) -> dict[str, Any]:
+    return {"robot": robot, "policy": "scripted", "regions": 24, "passes": 1, "only_regions": list(range(regions))}
+
+
+def node_of(job: dict[str, Any], api: Api) -> str:
+    """The node a job's worker ran on: its worker id names it (pid:start@node)."""
+    from sqlalchemy import create_engine, text
+
+    engine = create_engine(api.settings.sqlalchemy_url)
+    with engine.connect() as connection:
+        worker = connection.execute(text("select worker_id from jobs where id = :id"), {"id": job["id"]}).scalar()
+    engine.dispose()
+    assert worker and "@" in worker, worker
+    return str(worker.rpartition("@")[2])
+
+
+def robot_entry(api: Api, name: str) -> dict[str, Any]:
+    return next(robot for robot in api.client.get("/api/robots").json() if robot["name"] == name)
+
+
+def test_a_robot_job_runs_on_the_node_that_holds_the_robot_and_its_files_come_back(
+    tmp_path: Path, ray_cluster: Any, rig: LoopbackRig
+) -> None:
+    with ray_service(tmp_path, ray_cluster, rig, [RAY_ROBOT]) as api:
+        robot = robot_entry(api, RAY_ROBOT)
+        assert robot["node_connected"] is True and robot["node"]
+        job = api.submit("scrape", one_region(RAY_ROBOT))
+        done = api.wait(job["id"], "succeeded", timeout=180)
+        assert done["result"]["passes_done"] == 1
+        assert robot["node"].startswith(node_of(job, api))  # the robot's node, and no other
+        wait_for(lambda: "worker_exited" in [e["kind"] for e in api.events(job["id"])], 60, "the worker's exit")
+        files = {f["path"] for f in api.client.get(f"/api/jobs/{job['id']}/files").json()}
+        assert {"summary.json", "recording.rrd", "messages.jsonl"} <= files  # copied back from the node
+        summary = api.client.get(f"/api/jobs/{job['id']}/files/summary.json")
+        assert summary.status_code == 200 and summary.json()["passes_done"] == 1
+        assert robot_entry(api, RAY_ROBOT)["state"] == "idle"
+
+
+def test_a_robot_that_no_node_holds_fails_its_job_saying_how_to_add_one(
+    tmp_path: Path, ray_cluster: Any, rig: LoopbackRig
+) -> None:
+    with ray_service(tmp_path, ray_cluster, rig, [NOWHERE]) as api:
+        assert robot_entry(api, NOWHERE)["node"] is None
+        job = api.submit("scrape", one_region(NOWHERE))
+        done = api.wait(job["id"], "failed", timeout=60)
+        assert f"no node of the Ray cluster holds robot {NOWHERE}" in done["exit_reason"]
+        assert "--resources" in done["exit_reason"]
+
+
+def test_a_lost_node_fails_its_job_and_the_service_and_other_jobs_carry_on(
+    tmp_path: Path, ray_cluster: Any, rig: LoopbackRig
+) -> None:
+    lost_robot = "panda-lost"
+    with ray_service(tmp_path, ray_cluster, rig, [lost_robot]) as api:
+        other = api.submit("scrape", STUCK_SCRAPE)  # a simulated run, on a node that stays
+        api.wait(other["id"], "needs_attention")
+        (node,) = ray_cluster.add_nodes({"lost-node": [lost_robot]})
+        wait_for(lambda: robot_entry(api, lost_robot)["node_connected"], 60, "the new node")
+        job = api.submit("scrape", one_region(lost_robot, regions=24))
+        api.wait(job["id"], "running", until=lambda j: j["progress"].get("run_state") == "scraping", timeout=180)
+        node.kill()
+        done = api.wait(job["id"], "failed", timeout=120)
+        assert "node lost" in done["exit_reason"]
+        assert robot_entry(api, lost_robot)["node_connected"] is False
+        assert api.job(other["id"])["state"] == "needs_attention"  # the other job is untouched
+        assert api.post(other["id"], "reset").status_code == 200
+        assert api.wait(other["id"], "succeeded")["result"]["passes_done"] == 2
+        assert api.client.get("/api/health").status_code == 200
+
+
+def test_an_experiments_seeds_run_on_both_nodes_and_are_aggregated(tmp_path: Path, ray_cluster: Any) -> None:
+    settings = make_settings(tmp_path / "data", executor="ray", ray_address=ray_cluster.address)
+    with running_service(settings) as api:
+        job = api.submit("train", {**TINY, "seeds": [0, 1, 2, 3]})
+        done = api.wait(job["id"], "succeeded", timeout=600)
+        assert done["exit_reason"] == "4 seeds trained"
+        nodes = done["result"]["nodes"]  # the job record says which seed ran where
+        assert set(nodes) == {"0", "1", "2", "3"}
+        assert len(set(nodes.values())) == 2, nodes  # spread over the head and the second node
+        assert [row["seed"] for row in done["result"]["table"]] == ["seed_0", "seed_1", "seed_2", "seed_3"]
+        metrics = api.client.get(f"/api/jobs/{job['id']}/metrics").json()
+        assert [point["n"] for point in metrics["mean"]["success_rate"]] == [4, 4]  # aggregated as locally
+        wait_for(lambda: "worker_exited" in [e["kind"] for e in api.events(job["id"])], 60, "the worker's exit")
+        files = {f["path"] for f in api.client.get(f"/api/jobs/{job['id']}/files").json()}
+        assert {"curve.png", "aggregate.json", "seed_0/policy.zip", "seed_3/metrics.jsonl"} <= files
+
+
+def test_the_ray_executor_is_refused_without_the_clusters_address(tmp_path: Path) -> None:
+    from pydantic import ValidationError
+
+    with pytest.raises(ValidationError, match="SCRAPELAB_RAY_ADDRESS"):
+        make_settings(tmp_path / "data", executor="ray")
+    assert make_settings(tmp_path / "data").executor == "local"  # the default is unchanged
