@@ -275,3 +275,17 @@ def test_a_missing_policy_file_is_refused_before_the_run_starts(tmp_path):
     with pytest.raises(ValueError, match="no policy file"):
         run_scrape(ScrapeParams(policy=str(tmp_path / "nope.zip")), run_dir=tmp_path, sink=recorder)
     assert recorder.messages == [] and not (tmp_path / "summary.json").exists()
+
+
+def test_the_force_aware_policy_keeps_under_the_limit_without_the_press_cap():
+    """``force_v1`` (issue 14) on the flexible blade it was trained on: with the controller's press cap
+    off, every pass reaches the goal in contact, none is cut, no force reaches 20 N, powder comes off."""
+    params = ScrapeParams(
+        policy="force_v1", regions=2, passes=2, press_force_n=None, scraper={"blade_stiffness": 700.0}, seed=0
+    )
+    summary = run_scrape(params)
+    assert summary["state"] == "succeeded"
+    assert summary["passes_reached_goal"] == 4 and summary["passes_cut"] == 0
+    for result in summary["per_pass"]:
+        assert result["peak_force_n"] < 20.0 and result["contact_ratio"] > 0.2
+    assert summary["powder_recovered"] > 0.05

@@ -73,10 +73,10 @@ def make_policy(params: ScrapeParams, robot: RunRobot) -> Policy:
     if params.policy == "scripted":
         return ScriptedScraper(robot.env.spec_ if isinstance(robot, SimulatedScrapingRobot) else robot.spec)
     # torch and stable-baselines3 take seconds to import: only a trained policy pays for them.
-    from workflows.training.policy import DEFAULT_POLICY, load_policy
+    from workflows.policies import resolve_policy_path
+    from workflows.training.policy import load_policy
 
-    path = DEFAULT_POLICY if params.policy == "default" else Path(params.policy)
-    policy = load_policy(path)
+    policy = load_policy(resolve_policy_path(params.policy))
     if isinstance(robot, SimulatedScrapingRobot):
         return policy.for_env(robot.env)
     policy.origin = robot.observation_origin
