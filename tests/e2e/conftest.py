@@ -15,6 +15,9 @@ from server.telemetry import free_port
 from tests.server.conftest import TOKENS, Api, make_settings, serving
 
 playwright_api = pytest.importorskip("playwright.sync_api")
+# Waits, not timed assertions: what a page shows once it has loaded, on a 2-core machine that also
+# runs the service, its workers and Chromium (the defaults, 5 s, were missed there under load).
+playwright_api.expect.set_options(timeout=30_000)
 
 CHROMIUM = "/usr/bin/chromium"  # Debian's (.ci/run installs it), not a Playwright download
 CHROMIUM_ARGS = [
@@ -85,7 +88,7 @@ def dashboard_tab(browser: Any, url: str) -> Iterator[Any]:
     """A fresh tab (no token: not signed in) on a laptop-sized window; JavaScript errors and
     whatever the Content-Security-Policy blocks fail the test."""
     context = browser.new_context(base_url=url, viewport={"width": 1280, "height": 900})
-    context.set_default_timeout(15_000)
+    context.set_default_timeout(30_000)
     errors: list[str] = []
     watch_content_security_policy(context, errors)
     page = context.new_page()

@@ -62,4 +62,4 @@ def test_the_form_offers_the_powder_target_with_its_default(page: Any, service: 
     expect(page.get_by_label("Powder target (fraction)")).to_have_value("0.95")
     page.get_by_label("Powder target (fraction)").fill("1.5")
     page.get_by_test_id("submit").click()
-    expect(page.locator('[data-field="powder_target"] .field-error')).to_contain_text("less than or equal to 1")
+    expect(page.locator('[data-field="powder_target"] .field-error')).to_contain_text("must be at most 1")

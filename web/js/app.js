@@ -60,10 +60,17 @@ function markNav(section) {
   }
 }
 
-// A printed page shows every section: folded ones open for the printout (and stay open after).
+// A printed page shows every section: folded ones open for the printout (and stay open after),
+// those the page adds while printing too (a result that arrives after the dialog opened).
+const openAllSections = () => {
+  for (const details of document.querySelectorAll("main details:not([open])")) details.open = true;
+};
+const whilePrinting = new MutationObserver(openAllSections);
 window.addEventListener("beforeprint", () => {
-  for (const details of document.querySelectorAll("main details")) details.open = true;
+  openAllSections();
+  whilePrinting.observe(document.querySelector("main"), { childList: true, subtree: true });
 });
+window.addEventListener("afterprint", () => whilePrinting.disconnect());
 
 mountUserBox(document.getElementById("user"), document.getElementById("signin"));
 window.addEventListener("hashchange", route);

@@ -297,9 +297,16 @@ export async function scrapePage(root, job) {
     stream?.end();
     status.update("ended");
     eta.set(next.state === "succeeded" ? "none: done" : `none: ${next.state}`);
-    if (Array.isArray(next.result?.per_pass)) {
-      summaryPasses = next.result.per_pass;
+    const showPasses = (perPass) => {
+      summaryPasses = perPass;
       renderPasses(passesBody, summaryPasses, passes);
+    };
+    if (Array.isArray(next.result?.per_pass)) showPasses(next.result.per_pass);
+    else if (next.result) {
+      // The job record's result is compact: every pass's outcome is in the run's summary.json.
+      get(`/api/jobs/${encodeURIComponent(next.id)}/files/summary.json`)
+        .then((summary) => Array.isArray(summary?.per_pass) && showPasses(summary.per_pass))
+        .catch(() => {}); // no summary (a run that never started): the table keeps what the page saw
     }
     if (next.result?.powder_recovered !== undefined) powder.set(powderText(next.result));
     if (powderUnmeasured(next.result) && powderBox.contains(powderNote)) powderNote.textContent = "No powder map: this robot cannot measure the powder (powder not measured).";
