@@ -24,7 +24,7 @@ import ray
 from ray.exceptions import ActorUnavailableError, GetTimeoutError, RayActorError
 
 from server.jobs import channel
-from server.jobs.ray_host import JobHost
+from server.jobs.ray_host import JobHost, job_inputs
 from workflows.files import write_atomically
 
 CALL_TIMEOUT_S = 10.0
@@ -117,7 +117,8 @@ class Driver:
         host: Any = self.host_class.options(**options).remote(job_id)
         self.hosts[job_id] = host
         try:
-            return str(ray.get(host.start.remote(job, env), timeout=place_timeout_s))
+            inputs = job_inputs(job)  # read here, on the service's machine, for the node
+            return str(ray.get(host.start.remote(job, env, inputs), timeout=place_timeout_s))
         except GetTimeoutError:
             ray.kill(host, no_restart=True)
             self.hosts.pop(job_id, None)

@@ -28,6 +28,18 @@ from workflows.files import append_jsonl
 from workflows.processes import die_with_parent
 
 NODE_JOBS_DIR = "SCRAPELAB_RAY_JOBS_DIR"  # where a node keeps its jobs' directories (set at `ray start`)
+POLICY_INPUT = "input_policy.zip"  # a trained policy the job names, brought from the service's machine
+
+
+def job_inputs(job: dict[str, Any]) -> dict[str, bytes]:
+    """The files of the service's machine that a job names and its node cannot read: a trained
+    policy (``job:<id>``, ``job:<id>/seed:<n>``, ``job:<id>/best`` are resolved to the path of a
+    ``policy.zip`` in the service's data directory when the job is submitted). Shipped policies
+    (by name) are in every node's scrapelab and need nothing."""
+    policy = (job.get("params") or {}).get("policy")
+    if isinstance(policy, str) and Path(policy).is_file():
+        return {POLICY_INPUT: Path(policy).read_bytes()}
+    return {}
 
 
 def node_jobs_dir(node_id: str) -> Path:
@@ -48,12 +60,17 @@ class JobHost:
         self.worker_id: str | None = None
 
     # -- the worker -----------------------------------------------------------------------------
-    def start(self, job: dict[str, Any], env: dict[str, str]) -> str:
-        """Write the job's ``job.json`` here, start its worker, record its id; the worker's id."""
+    def start(self, job: dict[str, Any], env: dict[str, str], inputs: dict[str, bytes] | None = None) -> str:
+        """Write the job's ``job.json`` here (with ``inputs``, the files it names on the service's
+        machine: see ``job_inputs``), start its worker, record its id; the worker's id."""
         if self.process is not None:  # a retried call: one worker per job
             assert self.worker_id is not None
             return self.worker_id
         self.run_dir.mkdir(parents=True, exist_ok=True)
+        for name, data in (inputs or {}).items():
+            (self.run_dir / name).write_bytes(data)
+        if inputs and POLICY_INPUT in inputs:  # the worker reads the copy on this node
+            job = {**job, "params": {**job["params"], "policy": str(self.run_dir / POLICY_INPUT)}}
         channel.write_job_file(self.run_dir, job["id"], job["kind"], job["params"], job.get("robot"))
         with open(self.run_dir / channel.LOG, "ab") as log:
             self.process = subprocess.Popen(

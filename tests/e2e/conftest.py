@@ -47,7 +47,7 @@ class Service:
         self.experiment_id = ""
 
 
-@pytest.fixture(scope="session")
+@pytest.fixture(scope="package")
 def service(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Service]:
     settings = make_settings(
         tmp_path_factory.mktemp("e2e") / "data",

@@ -4,6 +4,7 @@ with the keyboard alone."""
 
 from __future__ import annotations
 
+import re
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -70,7 +71,12 @@ def test_no_serious_accessibility_violation_on_any_page(page: Any, service: Serv
         if "/jobs/" in url and not url.endswith("/report"):
             expect(page.get_by_test_id("event-log").locator("li").first).to_be_attached(timeout=RUN_TIMEOUT)
         if name.endswith("form"):
-            page.get_by_test_id("submit").click()  # its error messages too
+            # Its error messages too: one number out of range, so that the form is refused (its
+            # defaults would submit a real job, a 50,000-step training that would run all session).
+            page.locator("form.job-form input[type=number]").first.fill("-1")
+            page.get_by_test_id("submit").click()
+            expect(page.locator("form.job-form .field-error").filter(has_text=re.compile(r"\S")).first).to_be_visible()
+            assert page.url.endswith(url.lstrip("/")), f"the {name} submitted a job: {page.url}"
             page.keyboard.press("Escape")
         problems = axe_violations(page)
         if problems:

@@ -12,9 +12,9 @@ from tests.e2e.conftest import Service, screenshot
 from tests.server.conftest import SMALL_SCRAPE, auth
 
 
-def named(service: Service, name: str, params: dict[str, Any]) -> dict[str, Any]:
+def named(service: Service, name: str, params: dict[str, Any], kind: str = "scrape") -> dict[str, Any]:
     response = service.api.client.post(
-        "/api/jobs", json={"kind": "scrape", "params": params, "name": name}, headers=auth("operator")
+        "/api/jobs", json={"kind": kind, "params": params, "name": name}, headers=auth("operator")
     )
     assert response.status_code == 201, response.text
     return response.json()  # type: ignore[no-any-return]
@@ -50,6 +50,26 @@ def test_two_scraping_runs_side_by_side(page: Any, service: Service) -> None:
         expect(charts.locator(f'[data-series="{name}"]')).to_have_count(2)  # powder and force, one line each
     expect(page.get_by_role("row", name=re.compile("Powder recovered"))).to_contain_text("%")
     screenshot(page, "compare-scrape")
+
+
+def test_two_training_runs_overlay_their_success_curves(page: Any, service: Service) -> None:
+    one = service.api.wait(service.experiment_id, "succeeded", timeout=300)
+    small = {"algo": "sac", "preset": "cpu", "steps": 300, "seeds": [3], "eval": {"every": 150, "episodes": 1}}
+    two = service.api.wait(named(service, "compare one seed", small, kind="train")["id"], "succeeded", timeout=300)
+
+    page.goto(f"/#/compare?ids={one['id']},{two['id']}")
+    expect(page.get_by_role("heading", level=1)).to_contain_text("Compare 2")
+    charts = page.locator(".compare-charts")
+    expect(charts).to_contain_text("Success while learning")
+    for name in (one["id"], "compare one seed"):  # an unnamed run is labelled by its id
+        expect(charts.locator(f'polyline[data-series="{name}"]')).to_have_count(1)
+    outcome = page.get_by_role("region", name="Outcome of each run")
+    expect(outcome.get_by_role("row", name=re.compile("^Seeds"))).to_contain_text("2")
+    expect(outcome.get_by_role("row", name=re.compile("Final success"))).to_contain_text("%")
+    params = page.get_by_test_id("compare-params")
+    expect(params.locator('tr[data-param="steps"]')).to_have_class(re.compile(r"\bdiffers\b"))
+    expect(params.locator('tr[data-param="seeds"]')).to_have_class(re.compile(r"\bdiffers\b"))
+    screenshot(page, "compare-train")
 
 
 def test_runs_of_different_kinds_are_not_compared(page: Any, service: Service) -> None:

@@ -144,6 +144,8 @@ def test_every_seed_of_a_finished_experiment_is_offered(page: Any, service: Serv
     for kind in ("evaluate", "scrape"):
         page.goto(f"/#/new/{kind}")
         options = page.get_by_label("Policy").locator("option")
+        # The form asks the service for the policies once it is drawn: wait for the answer.
+        expect(page.get_by_label("Policy").locator(f'option[value="job:{experiment["id"]}/seed:0"]')).to_be_attached()
         values = [option.get_attribute("value") for option in options.all()]
         for seed in experiment["params"]["seeds"]:
             assert f"job:{experiment['id']}/seed:{seed}" in values, (kind, values)

@@ -61,7 +61,7 @@ def test_a_scraping_run_says_it_starts_until_its_first_message_then_shows_it(pag
         expect(page.get_by_test_id("state")).to_have_text("running")
         notice = page.get_by_test_id("starting")
         expect(notice).to_have_text("Starting the worker…")
-        expect(page.get_by_test_id("chart-empty")).to_have_text(["Starting the worker…", "Starting the worker…"])
+        expect(page.get_by_test_id("chart-empty")).to_have_text(["Starting the worker…"] * 3)  # Fz, drag, height
         expect(page.get_by_test_id("powder-map")).to_have_text("Starting the worker…")
         expect(page.get_by_test_id("stream-status")).to_contain_text("live")
         screenshot(page, "scrape-starting")

@@ -57,6 +57,41 @@ def test_a_finished_run_labels_its_two_clocks_and_lists_its_passes(page: Any, fi
     expect(page.get_by_test_id("eta")).to_have_text("none: done")
 
 
+def per_region_column(page: Any) -> list[float]:
+    """The "Powder removed" column of the result's "Per region" table, in per cent."""
+    result = page.get_by_test_id("result")
+    result.locator("summary", has_text="Per region").click()
+    cells = result.locator("details table tbody tr td:nth-child(4)")
+    expect(cells.first).to_have_text(re.compile(r"^\d+\.\d %$"))
+    return [float(text.rstrip(" %")) for text in cells.all_inner_texts()]
+
+
+def recovered(page: Any) -> float:
+    text = page.get_by_test_id("result-powder").inner_text()
+    assert re.fullmatch(r"\d+\.\d %", text), text
+    return float(text.rstrip(" %"))
+
+
+def test_the_powder_per_region_adds_up_to_the_powder_recovered(page: Any, service: Service, finished: dict[str, Any]) -> None:
+    """Defect 4: the column summed to 20.5 % on a run that recovered 100 % (the sweeps outside a
+    pass went uncounted); on a finished run and on an aborted one it now adds up."""
+    page.goto(f"/#/jobs/{finished['id']}")
+    column = per_region_column(page)
+    assert len(column) == SMALL_SCRAPE["regions"]
+    assert sum(column) == pytest.approx(recovered(page), abs=0.05 * len(column) + 0.05)
+
+    stuck = service.api.submit("scrape", {**SMALL_SCRAPE, "faults": [{"region": 1, "pass": 0}]})
+    service.api.wait(stuck["id"], "needs_attention", timeout=WAIT_S)
+    assert service.api.post(stuck["id"], "abort").status_code == 200
+    aborted = service.api.wait(stuck["id"], "aborted", timeout=WAIT_S)
+    if not (aborted["result"] or {}).get("per_region"):
+        pytest.fail(f"an aborted run keeps its per-region powder: {aborted['result']}")
+    page.goto(f"/#/jobs/{aborted['id']}")
+    column = per_region_column(page)
+    assert sum(column) == pytest.approx(recovered(page), abs=0.05 * len(column) + 0.05)
+    assert recovered(page) > 0  # region 1 was scraped before the jam in region 2
+
+
 def test_the_force_limit_is_drawn_on_fz_only_with_a_note_for_glass(page: Any, finished: dict[str, Any]) -> None:
     page.goto(f"/#/jobs/{finished['id']}")
     fz = page.get_by_test_id("fz-chart")

@@ -161,7 +161,9 @@ def test_unreachable_notification_urls_delay_nothing_and_show_in_health(
     )
     caplog.set_level(logging.DEBUG, logger="scrapelab.notify")
     with service_of(settings) as api:
-        job = submit(api, "scrape", STUCK_SCRAPE, name="unheard")
+        # Stuck at once, then long enough after its reset for the abort to find it running.
+        long_stuck = {**STUCK_SCRAPE, "regions": 24, "passes": 5}
+        job = submit(api, "scrape", long_stuck, name="unheard")
         api.wait(job["id"], "needs_attention", timeout=60)
         # The silent receiver holds a try (3 s, three times) while the service goes on.
         wait_for(lambda: api.client.get("/api/health").json()["notifications"]["pending"] >= 1, 5, "a try under way")

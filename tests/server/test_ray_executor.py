@@ -143,6 +143,15 @@ def test_an_experiments_seeds_run_on_both_nodes_and_are_aggregated(tmp_path: Pat
         files = {f["path"] for f in api.client.get(f"/api/jobs/{job['id']}/files").json()}
         assert {"curve.png", "aggregate.json", "seed_0/policy.zip", "seed_3/metrics.jsonl"} <= files
 
+        # A seed's policy, evaluated on the cluster: its file goes to the node with the job (a node
+        # need not see the service's disk), and comes back with the job's files.
+        evaluation = api.submit("evaluate", {"policy": f"job:{job['id']}/seed:2", "episodes": 1})
+        assert api.wait(evaluation["id"], "succeeded", timeout=300)["result"]["episodes"] == 1
+        wait_for(lambda: "worker_exited" in [e["kind"] for e in api.events(evaluation["id"])], 60, "its exit")
+        shipped = api.client.get(f"/api/jobs/{evaluation['id']}/files/input_policy.zip")
+        assert shipped.status_code == 200
+        assert shipped.content == api.client.get(f"/api/jobs/{job['id']}/files/seed_2/policy.zip").content
+
 
 def test_the_ray_executor_is_refused_without_the_clusters_address(tmp_path: Path) -> None:
     from pydantic import ValidationError

@@ -105,6 +105,39 @@ def test_abort_of_an_experiment_stops_every_seed(service: Api) -> None:
     assert wait_group_gone(pgid)
 
 
+def _seed_process(seed: int) -> int | None:
+    """The pid of seed ``seed``'s `scrapelab train` process, wherever its executor started it on
+    this machine (the job's directory locally; a node's directory on the loopback Ray cluster)."""
+    for entry in Path("/proc").iterdir():
+        try:
+            cmdline = (entry / "cmdline").read_bytes().decode(errors="replace").split("\0")
+        except OSError:
+            continue
+        if "scrapelab.cli" in cmdline and "train" in cmdline and "--out" in cmdline[:-1]:
+            if cmdline[cmdline.index("--out") + 1].endswith(f"seed_{seed}"):
+                return int(entry.name)
+    return None
+
+
+def test_a_seed_that_dies_fails_with_its_reason_while_the_others_finish(service: Api) -> None:
+    job = service.submit("train", {**TRAIN_LONG, "steps": 1_500, "seeds": [0, 1], "workers": 2})
+    service.wait(
+        job["id"],
+        "running",
+        until=lambda j: len(j["progress"].get("seeds", {})) == 2 and j["progress"]["steps"] > 100,
+        timeout=120,
+    )
+    pid = _seed_process(1)
+    assert pid is not None, "seed 1's process"
+    os.kill(pid, signal.SIGKILL)
+    done = service.wait(job["id"], "failed", timeout=300)
+    assert done["exit_reason"].startswith("seeds failed: seed 1 ("), done["exit_reason"]
+    assert "seed 0" not in done["exit_reason"]
+    assert done["result"]["exit_codes"]["0"] == 0  # the other seed trained to its end
+    finished = {row["seed"]: row for row in done["result"]["table"]}
+    assert finished["seed_0"]["steps"] == 1_500
+
+
 def test_a_worker_that_ignores_abort_is_terminated_then_killed(service: Api) -> None:
     job = service.submit("scrape", STUCK_SCRAPE)
     service.wait(job["id"], "needs_attention")

@@ -209,6 +209,10 @@ export function startingWatch(job, onChange) {
     get waiting() {
       return text() !== "";
     },
+    /** What the panels say now: "" once the run was heard from. */
+    get text() {
+      return text();
+    },
   };
 }
 

@@ -25,8 +25,10 @@ def _stop(rig: Rig) -> None:
     stop_rig(rig.process)
 
 
-@pytest.fixture(scope="session")
+@pytest.fixture(scope="package")
 def rig() -> Iterator[Rig]:
+    """One rig for this package's tests, stopped after them: its MuJoCo loop takes a third of a core
+    for as long as it runs, so it must not outlive the tests that use it."""
     started = start_rig()
     yield started
     _stop(started)

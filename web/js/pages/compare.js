@@ -5,6 +5,7 @@
 import { get } from "../api.js";
 import { fill, fmtDuration, fmtPercent, fmtTime, h } from "../dom.js";
 import { lineChart } from "../chart.js";
+import { onMessages, replayMessages } from "../messages.js";
 import { KIND_WORDS, powderText, stateBadge } from "../widgets.js";
 
 const COLORS = ["#1f5fbf", "#b3541e", "#17663a", "#7b2d8e", "#a61b1b", "#0f6e77", "#6b5b00", "#3a424b"];
@@ -37,6 +38,7 @@ function paramText(name, value) {
 }
 
 const label = (job) => job.name || job.id;
+const meanOf = (values) => (values.length ? values.reduce((a, b) => a + b, 0) / values.length : NaN);
 
 export async function comparePage(root, query) {
   const ids = [...new Set((query.get("ids") || "").split(",").map((id) => id.trim()).filter(Boolean))];
@@ -86,6 +88,12 @@ function outcomeTable(kind, jobs) {
     );
   }
   if (kind === "evaluate") rows.push(["Success rate", (job) => fmtPercent(job.result?.success_rate, 0)]);
+  if (kind === "train") {
+    rows.push(
+      ["Seeds", (job) => (job.result?.table || []).length || "–"],
+      ["Final success (mean of seeds)", (job) => fmtPercent(meanOf((job.result?.table || []).map((row) => row.final_success)), 0)],
+    );
+  }
   rows.push(["Why it ended", (job) => job.result?.reason || job.exit_reason || "–"]);
   return h(
     "section",
@@ -148,25 +156,15 @@ async function scrapeCharts(jobs, box, colour) {
   });
 }
 
-/** [[simulated time, |F|], ...] of a run, thinned to at most MAX_FORCE_POINTS. */
+/** [[simulated time, |F|], ...] of a run (its messages.jsonl), thinned to at most MAX_FORCE_POINTS. */
 async function telemetry(jobId) {
-  let text = "";
-  try {
-    const response = await fetch(`/api/jobs/${jobId}/files/messages.jsonl`);
-    if (response.ok) text = await response.text();
-  } catch {
-    return [];
-  }
   const points = [];
-  for (const line of text.split("\n")) {
-    if (!line.includes('"telemetry"')) continue;
-    try {
-      const msg = JSON.parse(line);
-      if (msg.type === "telemetry" && Array.isArray(msg.force)) points.push([msg.sim_time, Math.hypot(...msg.force.slice(0, 3))]);
-    } catch {
-      // a line still being written
-    }
-  }
+  const handlers = onMessages({
+    telemetry: (msg) => {
+      if (Array.isArray(msg.force)) points.push([msg.sim_time, Math.hypot(...msg.force.slice(0, 3))]);
+    },
+  });
+  await replayMessages(jobId, handlers);
   const step = Math.max(1, Math.ceil(points.length / MAX_FORCE_POINTS));
   return points.filter((_, k) => k % step === 0);
 }

@@ -348,7 +348,7 @@ export async function scrapePage(root, job) {
     stream = new Stream(job.links.stream, handlers, { onStatus: status.update, quietAfterS: 8, expectTraffic });
   }
   update(job);
-  showEmpty();
+  showEmpty(starting.text); // "Starting the worker…" until the run's first message, not "Waiting for the first data…"
   return () => {
     stream?.close();
     actions.dispose();
