@@ -72,7 +72,9 @@ def recovered(page: Any) -> float:
     return float(text.rstrip(" %"))
 
 
-def test_the_powder_per_region_adds_up_to_the_powder_recovered(page: Any, service: Service, finished: dict[str, Any]) -> None:
+def test_the_powder_per_region_adds_up_to_the_powder_recovered(
+    page: Any, service: Service, finished: dict[str, Any]
+) -> None:
     """Defect 4: the column summed to 20.5 % on a run that recovered 100 % (the sweeps outside a
     pass went uncounted); on a finished run and on an aborted one it now adds up."""
     page.goto(f"/#/jobs/{finished['id']}")

@@ -113,9 +113,9 @@ def _seed_process(seed: int) -> int | None:
             cmdline = (entry / "cmdline").read_bytes().decode(errors="replace").split("\0")
         except OSError:
             continue
-        if "scrapelab.cli" in cmdline and "train" in cmdline and "--out" in cmdline[:-1]:
-            if cmdline[cmdline.index("--out") + 1].endswith(f"seed_{seed}"):
-                return int(entry.name)
+        is_train = "scrapelab.cli" in cmdline and "train" in cmdline and "--out" in cmdline[:-1]
+        if is_train and cmdline[cmdline.index("--out") + 1].endswith(f"seed_{seed}"):
+            return int(entry.name)
     return None
 
 
