@@ -50,11 +50,11 @@ class RemoteHost(JobHost):
     def __init__(self, job_id: str) -> None:
         super().__init__(job_id, ray.get_runtime_context().get_node_id())
 
-    def start(self, job: dict[str, Any], env: dict[str, str]) -> str:
+    def start(self, job: dict[str, Any], env: dict[str, str], inputs: dict[str, bytes] | None = None) -> str:
         """The worker is told its cluster: an experiment spreads its seeds over it (training/ray_seeds.py)."""
         context = ray.get_runtime_context()
         cluster = {"SCRAPELAB_RAY_ADDRESS": context.gcs_address, "SCRAPELAB_RAY_NAMESPACE": context.namespace}
-        return super().start(job, {**env, **cluster})
+        return super().start(job, {**env, **cluster}, inputs)
 
 
 class Driver:

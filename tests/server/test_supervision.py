@@ -103,37 +103,45 @@ def test_abort_of_an_experiment_stops_every_seed(service: Api) -> None:
     done = service.wait(job["id"], "aborted", timeout=90)
     assert set(done["result"]["exit_codes"]) == {"0", "1"}
     assert wait_group_gone(pgid)
+    # The seeds' own processes too (on Ray they ran in the nodes' actors, outside the worker's group).
+    deadline = time.monotonic() + 10
+    while (_seed_process(job["id"], 0) or _seed_process(job["id"], 1)) and time.monotonic() < deadline:
+        time.sleep(0.2)
+    assert _seed_process(job["id"], 0) is None and _seed_process(job["id"], 1) is None, "a seed outlived the abort"
 
 
-def _seed_process(seed: int) -> int | None:
-    """The pid of seed ``seed``'s `scrapelab train` process, wherever its executor started it on
-    this machine (the job's directory locally; a node's directory on the loopback Ray cluster)."""
+def _seed_process(job_id: str, seed: int) -> int | None:
+    """The pid of job ``job_id``'s seed ``seed``: its `scrapelab train` process, wherever its
+    executor started it on this machine (``<job>/seed_<n>`` locally, ``<job>-seed_<n>`` in a node's
+    directory on the loopback Ray cluster)."""
     for entry in Path("/proc").iterdir():
         try:
             cmdline = (entry / "cmdline").read_bytes().decode(errors="replace").split("\0")
         except OSError:
             continue
         is_train = "scrapelab.cli" in cmdline and "train" in cmdline and "--out" in cmdline[:-1]
-        if is_train and cmdline[cmdline.index("--out") + 1].endswith(f"seed_{seed}"):
+        out = Path(cmdline[cmdline.index("--out") + 1]) if is_train else None
+        if out is not None and out.name.endswith(f"seed_{seed}") and job_id in str(out):
             return int(entry.name)
     return None
 
 
 def test_a_seed_that_dies_fails_with_its_reason_while_the_others_finish(service: Api) -> None:
-    job = service.submit("train", {**TRAIN_LONG, "steps": 1_500, "seeds": [0, 1], "workers": 2})
+    params = {**TRAIN_LONG, "steps": 1_500, "eval": {"every": 500, "episodes": 1}, "seeds": [0, 1], "workers": 2}
+    job = service.submit("train", params)
     service.wait(
         job["id"],
         "running",
         until=lambda j: len(j["progress"].get("seeds", {})) == 2 and j["progress"]["steps"] > 100,
         timeout=120,
     )
-    pid = _seed_process(1)
+    pid = _seed_process(job["id"], 1)
     assert pid is not None, "seed 1's process"
     os.kill(pid, signal.SIGKILL)
     done = service.wait(job["id"], "failed", timeout=300)
     assert done["exit_reason"].startswith("seeds failed: seed 1 ("), done["exit_reason"]
     assert "seed 0" not in done["exit_reason"]
-    assert done["result"]["exit_codes"]["0"] == 0  # the other seed trained to its end
+    assert done["result"]["exit_codes"] == {"0": 0, "1": -signal.SIGKILL}  # the other seed trained to its end
     finished = {row["seed"]: row for row in done["result"]["table"]}
     assert finished["seed_0"]["steps"] == 1_500
 
