@@ -210,10 +210,11 @@ EXECUTORS = ["local", "ray"]
 RAY_ROBOT = "panda-ray"  # held by the loopback cluster's second node
 
 
-@pytest.fixture(scope="session")
+@pytest.fixture(scope="package")
 def ray_cluster() -> Iterator[Any]:
-    """A real Ray cluster on loopback, once per test session: a head, and a second node (its own
-    temporary directory) holding robot ``panda-ray``; stopped, with its directories, at the end."""
+    """A real Ray cluster on loopback, started once (only this package's tests use it): a
+    head, and a second node (its own temporary directory) holding robot ``panda-ray``; stopped, with
+    its directories, after them, so that its daemons do not share the cores with the rest."""
     pytest.importorskip("ray", reason="the Ray executor's tests need Ray: pip install -e '.[ray]'")
     from server.jobs.ray_loopback import LoopbackCluster
 

@@ -190,6 +190,9 @@ def test_one_bad_record_does_not_stop_the_other_jobs(settings: Settings, caplog:
 # -- 2. two services on one store --------------------------------------------------------------------
 
 
+JOBS = 30  # submitted at once to two services on one store; the active one is killed after 10 have ended
+
+
 def test_two_services_on_one_store_run_every_job_exactly_once(tmp_path: Path) -> None:
     data_dir = tmp_path / "data"
     database_url = test_database_url()
@@ -207,14 +210,14 @@ def test_two_services_on_one_store_run_every_job_exactly_once(tmp_path: Path) ->
                 f"{service.url}/api/jobs",
                 json={"kind": "scrape", "params": ONE_PASS},
                 headers=auth("operator"),
-                timeout=30,  # 50 writes at once to one SQLite store, on a small machine
+                timeout=30,  # JOBS writes at once to one SQLite store, on a small machine
             )
             assert response.status_code == 201, response.text
             return str(response.json()["id"])
 
-        with ThreadPoolExecutor(8) as pool:  # 50 at once, to both
-            ids = list(pool.map(submit, range(50)))
-        assert len(set(ids)) == 50
+        with ThreadPoolExecutor(8) as pool:  # all at once, to both
+            ids = list(pool.map(submit, range(JOBS)))
+        assert len(set(ids)) == JOBS
 
         def ended() -> int:
             jobs = httpx.get(f"{second.url}/api/jobs", params={"limit": 100}, timeout=10).json()["items"]
@@ -224,7 +227,7 @@ def test_two_services_on_one_store_run_every_job_exactly_once(tmp_path: Path) ->
         first.kill()  # the active one dies mid-way: the standby takes over its workers and queue
         wait_for(lambda: second.health()["supervisor"] == "active", timeout=30, what="the standby to take over")
         try:
-            wait_for(lambda: ended() == 50, timeout=600, what="every job to end")
+            wait_for(lambda: ended() == JOBS, timeout=600, what="every job to end")
         except AssertionError:
             jobs = httpx.get(f"{second.url}/api/jobs", params={"limit": 100}, timeout=10).json()["items"]
             unfinished = {

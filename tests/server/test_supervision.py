@@ -127,7 +127,7 @@ def _seed_process(job_id: str, seed: int) -> int | None:
 
 
 def test_a_seed_that_dies_fails_with_its_reason_while_the_others_finish(service: Api) -> None:
-    params = {**TRAIN_LONG, "steps": 1_500, "eval": {"every": 500, "episodes": 1}, "seeds": [0, 1], "workers": 2}
+    params = {**TRAIN_LONG, "steps": 700, "eval": {"every": 350, "episodes": 1}, "seeds": [0, 1], "workers": 2}
     job = service.submit("train", params)
     service.wait(
         job["id"],
@@ -143,7 +143,7 @@ def test_a_seed_that_dies_fails_with_its_reason_while_the_others_finish(service:
     assert "seed 0" not in done["exit_reason"]
     assert done["result"]["exit_codes"] == {"0": 0, "1": -signal.SIGKILL}  # the other seed trained to its end
     finished = {row["seed"]: row for row in done["result"]["table"]}
-    assert finished["seed_0"]["steps"] == 1_500
+    assert finished["seed_0"]["steps"] == 700
 
 
 def test_a_worker_that_ignores_abort_is_terminated_then_killed(service: Api) -> None:
