@@ -149,8 +149,19 @@ def test_every_seed_of_a_finished_experiment_is_offered(page: Any, service: Serv
         values = [option.get_attribute("value") for option in options.all()]
         for seed in experiment["params"]["seeds"]:
             assert f"job:{experiment['id']}/seed:{seed}" in values, (kind, values)
-    page.goto("/#/new/evaluate")
-    page.get_by_label("Policy").select_option(f"job:{experiment['id']}/seed:1")
+    # The training page offers each seed and the best, with "Evaluate" and "Scrape with this policy".
+    page.goto(f"/#/jobs/{experiment['id']}")
+    offered = page.get_by_test_id("trained-policies")
+    best = offered.locator(f'tr[data-policy="job:{experiment["id"]}/best"]')
+    expect(best).to_be_visible()
+    expect(offered.locator("tr[data-policy]")).to_have_count(len(experiment["params"]["seeds"]) + 1)
+    best.get_by_role("link", name="Scrape with this policy").click()
+    expect(page).to_have_url(re.compile(r"#/new/scrape\?policy="))
+    expect(page.get_by_label("Policy")).to_have_value(f"job:{experiment['id']}/best")
+    page.go_back()
+    seed_1 = page.get_by_test_id("trained-policies").locator(f'tr[data-policy="job:{experiment["id"]}/seed:1"]')
+    seed_1.get_by_role("link", name="Evaluate").click()
+    expect(page.get_by_label("Policy")).to_have_value(f"job:{experiment['id']}/seed:1")
     page.get_by_label("Episodes").fill("1")
     page.get_by_test_id("submit").click()
     job = submitted_job(page, service)

@@ -1,7 +1,7 @@
 // The dashboard's entry point: hash routes -> pages. Each page returns a cleanup function
 // (streams closed, timers stopped) that runs before the next page is shown.
 //   #/            jobs list (?kind=&state=)
-//   #/new/<kind>  submit a scraping run, training or evaluation
+//   #/new/<kind>  submit a scraping run, training or evaluation (?policy=<name>: that policy chosen)
 //   #/jobs/<id>   one job: the page for its kind
 //   #/jobs/<id>/report   a finished run's report (prints well; the same as a file to download)
 //   #/compare?ids=a,b,...   runs of one kind side by side
@@ -36,7 +36,7 @@ async function route() {
   try {
     let done;
     if (parts[0] !== "jobs") document.title = "scrapelab";
-    if (parts[0] === "new") done = await submitPage(page, parts[1]);
+    if (parts[0] === "new") done = await submitPage(page, parts[1], query);
     else if (parts[0] === "compare") done = await comparePage(page, query);
     else if (parts[0] === "jobs" && parts[1]) {
       const job = await get(`/api/jobs/${encodeURIComponent(parts[1])}`);

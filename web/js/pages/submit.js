@@ -26,7 +26,7 @@ const FORMS = {
   evaluate: { title: "Evaluation", build: evaluateForm },
 };
 
-export async function submitPage(root, kind = "scrape") {
+export async function submitPage(root, kind = "scrape", query = new URLSearchParams()) {
   await loadSchemas();
   const tabs = h(
     "nav",
@@ -51,6 +51,13 @@ export async function submitPage(root, kind = "scrape") {
     body,
     h("div", { class: "actions sticky-actions" }, writeNote, submit),
   );
+  // "Evaluate" / "Scrape with this policy" on a training page open the form with its policy chosen.
+  const asked = query.get("policy");
+  const policyInput = el.querySelector('[data-field="policy"] select');
+  if (asked && policyInput && [...policyInput.options].some((option) => option.value === asked)) {
+    policyInput.value = asked;
+    policyInput.dispatchEvent(new Event("change", { bubbles: true }));
+  }
   // The service is the one place that validates (the same message in the CLI, the API and here),
   // so the browser's own validation is off and every value goes to the service as typed.
   el.addEventListener("submit", async (event) => {

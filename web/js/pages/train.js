@@ -57,8 +57,9 @@ export async function trainPage(root, job) {
   files.el.classList.add("wide");
   const events = eventLog(job.id);
   const viewers = viewersCard(job); // the Rerun recording of its evaluations, where the job has one
+  const policiesCard = h("section", { class: "card wide", "aria-labelledby": "policies-title", "data-testid": "trained-policies" });
 
-  fill(root, header.el, h("div", { class: "header-actions" }, actions.el), h("div", { class: "header-alerts" }, alerts.el), errorBox, h("div", { class: "cards" }, progressCard, stagesCard, chartsCard, models.el, events.el, viewers.el, files.el));
+  fill(root, header.el, h("div", { class: "header-actions" }, actions.el), h("div", { class: "header-alerts" }, alerts.el), errorBox, h("div", { class: "cards" }, progressCard, stagesCard, chartsCard, policiesCard, models.el, events.el, viewers.el, files.el));
 
   // Until the run's first message its panels say that the worker is starting (torch, the
   // environments: seconds), not that there is no evaluation.
@@ -124,10 +125,12 @@ export async function trainPage(root, job) {
       models.refresh();
       files.refresh();
       events.refresh();
+      showPolicies(policiesCard, next);
     }
   }
 
   renderStages(stagesCard, job, null);
+  showPolicies(policiesCard, job);
   await loadMetrics();
   if (!TERMINAL.has(job.state)) {
     const handlers = onMessages(
@@ -208,6 +211,50 @@ function renderStages(card, job, metrics) {
           status ? h("span", { class: "stage-status" }, ` ${status}${reached.length && seedStages.length > 1 ? ` (seeds ${reached.map(([n]) => n).join(", ")})` : ""}`) : null,
         );
       }),
+    ),
+  );
+}
+
+/** The policies the job offers once it has ended (GET /api/policies: `job:<id>`, or each seed and
+ * the best of an experiment), each with "Evaluate" and "Scrape with this policy": the submit form
+ * with that policy chosen. */
+async function showPolicies(card, job) {
+  const title = h("h2", { id: "policies-title" }, "Policies it learnt");
+  if (!TERMINAL.has(job.state)) {
+    fill(card, title, h("p", { class: "note" }, "Offered here once the training has ended: each seed's policy and the best one, to evaluate or to scrape with."));
+    return;
+  }
+  let listed = [];
+  try {
+    listed = (await get("/api/policies")).filter((p) => p.name === `job:${job.id}` || p.name.startsWith(`job:${job.id}/`));
+  } catch {
+    listed = [];
+  }
+  if (!listed.length) {
+    fill(card, title, h("p", { class: "note" }, "This job saved no policy to offer."));
+    return;
+  }
+  const link = (kind, policy, text) => h("a", { class: "button secondary", href: `#/new/${kind}?policy=${encodeURIComponent(policy)}` }, text);
+  fill(
+    card,
+    title,
+    h(
+      "table",
+      { class: "files" },
+      h("thead", {}, h("tr", {}, ["Policy", "What it is", "Use it"].map((c) => h("th", { scope: "col" }, c)))),
+      h(
+        "tbody",
+        {},
+        listed.map((p) =>
+          h(
+            "tr",
+            { "data-policy": p.name },
+            h("td", {}, h("code", {}, p.name)),
+            h("td", {}, p.description),
+            h("td", { class: "row-actions" }, link("evaluate", p.name, "Evaluate"), " ", link("scrape", p.name, "Scrape with this policy")),
+          ),
+        ),
+      ),
     ),
   );
 }
