@@ -29,6 +29,8 @@ WEBGL_ARGS = [arg for arg in CHROMIUM_ARGS if arg != "--disable-gpu"] + [
     "--ignore-gpu-blocklist",
 ]
 MIN_RECORDING = 100_000  # bytes: the run's robot, force traces, powder (an empty recording is a few hundred)
+# One screenshot of a WebGL canvas drawn in software waits for a frame: seconds on a busy machine.
+SHOT_TIMEOUT_MS = 90_000
 LOAD_TIMEOUT_MS = 150_000  # a 43 MB wasm, compiled and run in software on a shared 2-core machine
 # The recording the viewer holds, as it would save it (it throws while there is none).
 HELD_RECORDING = "() => { try { return window._handle.save_recording().length } catch (e) { return 0 } }"
@@ -106,7 +108,7 @@ def _shows_data(page: Any, frame: Any) -> tuple[int, int]:
     while time.monotonic() < deadline:
         held = frame.evaluate(HELD_RECORDING)
         if held > MIN_RECORDING:
-            colours = _colours(frame.locator("#the_canvas_id").screenshot())
+            colours = _colours(frame.locator("#the_canvas_id").screenshot(timeout=SHOT_TIMEOUT_MS))
             if colours > 200:
                 break
         page.wait_for_timeout(1_000)  # not time.sleep: the routes above are served meanwhile
@@ -211,7 +213,7 @@ def test_the_viewers_load_on_demand_and_never_trap_the_keyboard(
         canvas.wait_for(timeout=LOAD_TIMEOUT_MS)
         deadline = time.monotonic() + LOAD_TIMEOUT_MS / 1000
         while (
-            time.monotonic() < deadline and _colours(canvas.screenshot()) < 50
+            time.monotonic() < deadline and _colours(canvas.screenshot(timeout=SHOT_TIMEOUT_MS)) < 50
         ):  # the viewer runs (and would grab the focus)
             page.wait_for_timeout(1_000)
         assert _focused(page) != "iframe-rerun", "the viewer took the focus by itself"
@@ -259,12 +261,12 @@ def test_the_viser_view_draws_the_robot(service: Api, watched_page: tuple[Any, W
         share = 0.0
         deadline = time.monotonic() + LOAD_TIMEOUT_MS / 1000
         while time.monotonic() < deadline:
-            share = _non_background(frame.locator("canvas").first.screenshot())
+            share = _non_background(frame.locator("canvas").first.screenshot(timeout=SHOT_TIMEOUT_MS))
             if share > 0.02:
                 break
             page.wait_for_timeout(1_000)
         SCREENSHOTS.mkdir(parents=True, exist_ok=True)
-        iframe.screenshot(path=str(SCREENSHOTS / f"viser-{run}.png"))
+        iframe.screenshot(path=str(SCREENSHOTS / f"viser-{run}.png"), timeout=SHOT_TIMEOUT_MS)
     finally:
         if run == "live":
             service.post(job["id"], "abort")
