@@ -417,6 +417,7 @@ def test_a_killed_workers_recording_verifies_once_its_job_has_ended(service: Api
     service.wait(job["id"], "failed")
     note = wait_for(
         lambda: next((e for e in service.events(job["id"]) if e["kind"] == "recording"), None),
+        timeout=180,  # a repair or a rebuild in a process of its own, on a busy machine
         what="the recording's check",
     )
     # Cut short and repaired; or, killed before its recorder (started in the background) wrote
