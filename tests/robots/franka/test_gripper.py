@@ -86,9 +86,13 @@ def test_the_hand_takes_the_scraper_scrapes_and_returns_it(gripper_rig: Rig) -> 
         assert abs(offset - HAND_TCP) < 0.005
         assert abs(np.linalg.norm(np.subtract(sample["tip"], sample["tcp"])) - length) < 0.005
 
-    # Back in its holder, let go of, the hand away.
-    time.sleep(0.5)
+    # Back in its holder, let go of, the hand away (the simulator may run slower than real time on a
+    # busy machine: the scraper is given up to 10 s of wall clock to settle).
+    deadline = time.monotonic() + 10.0
     end = channel.request("tool")
+    while time.monotonic() < deadline and (end["held"] or np.linalg.norm(np.subtract(end["tip"], HOLDER)) >= 0.004):
+        time.sleep(0.2)
+        end = channel.request("tool")
     channel.close()
     assert not end["held"]
     assert np.linalg.norm(np.subtract(end["tip"], HOLDER)) < 0.004
