@@ -80,10 +80,13 @@ def main(argv: list[str]) -> int:
     job = channel.read_job_file(run_dir)
     if not confirmed_by_launcher(run_dir, float(os.environ.get("SCRAPELAB_LAUNCH_CONFIRM_S", LAUNCH_CONFIRM_S))):
         # Its supervisor died between starting it and recording it: nobody would find this worker
-        # again to follow or stop it, and a stand-by may already have ended the job. It must not run.
-        reason = f"its supervisor never recorded worker {os.getpid()} (it stopped while starting it): not run"
-        logger.error("job %s: %s", job["id"], reason)
-        channel.write_exit(run_dir, {"state": "failed", "reason": reason, "result": None})
+        # again to follow or stop it, and the next supervisor queues the job again. It must not run,
+        # nor write in the job's directory, which the job's next worker owns (only its log says why).
+        logger.error(
+            "job %s: its supervisor never recorded worker %d (it stopped while starting it): not run",
+            job["id"],
+            os.getpid(),
+        )
         return 3
     channel.Heartbeat(run_dir).start()
     sink = channel.MessageWriter(run_dir)

@@ -19,7 +19,8 @@ ACTIVE = frozenset({JobState.running, JobState.needs_attention})
 
 TRANSITIONS: dict[JobState, frozenset[JobState]] = {
     JobState.queued: frozenset({JobState.running, JobState.failed, JobState.aborted}),
-    JobState.running: frozenset({JobState.needs_attention, *TERMINAL}),
+    # running -> queued: a claim whose worker never started, given back by the next supervisor.
+    JobState.running: frozenset({JobState.queued, JobState.needs_attention, *TERMINAL}),
     JobState.needs_attention: frozenset({JobState.running, *TERMINAL}),
     JobState.succeeded: frozenset(),
     JobState.failed: frozenset(),

@@ -374,13 +374,21 @@ class Supervisor:
                     f"worker {worker_id} started (recorded by {self.me} on taking over: the supervisor "
                     "that started it stopped before recording it)",
                 )
-            handle = self.executor.attach(worker_id, run_dir) if worker_id else None
+            # Without a recorded id, an executor that finds workers by job (Ray's) may still know one.
+            handle = self.executor.attach(worker_id or "", run_dir)
             if handle is not None:
                 self._handles[job.id] = handle  # followed from now on, even if this commit fails
                 job.worker_id = handle.worker_id
                 add_event(session, job, "reattached", f"{self.me} re-attached to worker {handle.worker_id}")
                 session.commit()
                 logger.info("re-attached job %s (worker %s)", job.id, handle.worker_id)
+                return
+            if worker_id is None and job.state == JobState.running.value:
+                # Claimed, and its launcher stopped before it recorded a worker: no worker ran it (one
+                # runs only once its id is recorded, server/worker.py). It goes back to the queue.
+                self._requeue(session, job)
+                session.commit()
+                self._publish(job, [])
                 return
             drained = self._drain(session, job, final=True)
             self._finish(session, job, ExitStatus(code=None, known=False), link.read_exit(), restart=True)
@@ -389,6 +397,17 @@ class Supervisor:
         self._check_recording(job)
         self._forget(job_id)
         self._publish(job, drained.messages)
+
+    def _requeue(self, session: Session, job: Job) -> None:
+        transition(
+            session,
+            job,
+            JobState.queued,
+            f"queued again by {self.me}: the supervisor that claimed it stopped before starting its worker",
+        )
+        job.started_at = job.heartbeat_at = None
+        self._release_robot(session, job)
+        logger.info("job %s queued again: claimed, never started", job.id)
 
     def _follow(self, job_id: str) -> None:
         handle = self._handles[job_id]

@@ -138,7 +138,8 @@ def test_the_list_is_searched_and_filtered(api: Api) -> None:
 
     assert ids(jobs(api, q="ALPHA")) & mine == {alpha["id"], evaluation["id"]}  # any case, in the name
     assert ids(jobs(api, q="clumped")) & mine == {beta["id"]}  # in the notes
-    assert ids(jobs(api, q="a7")) & mine == {alpha["id"]}  # in the sample
+    # In the sample (a term with letters no hex id holds: "a7" alone is in some jobs' ids).
+    assert ids(jobs(api, q="al-a7")) & mine == {alpha["id"]}
     by_id = jobs(api, q=beta["id"][:8]).json()["items"]
     assert {item["id"] for item in by_id} & mine == {beta["id"]}, (beta["id"], by_id)  # in the id
     assert ids(jobs(api, q="100%_")) & mine == {alpha["id"]}  # % and _ are themselves

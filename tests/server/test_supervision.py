@@ -258,11 +258,12 @@ def test_a_worker_its_launcher_never_recorded_does_not_run(tmp_path: Path) -> No
         [sys.executable, "-m", "server.worker", str(run_dir)], env=env, capture_output=True, timeout=60
     )
     assert done.returncode == 3, done.stderr.decode()[-2000:]
-    record = channel.read_exit(run_dir)
-    assert record is not None and record["state"] == "failed"
-    assert "never recorded worker" in record["reason"]
+    assert "never recorded worker" in done.stderr.decode()
+    # It wrote nothing the job's next worker (the next supervisor queues the job again) would find.
+    assert channel.read_exit(run_dir) is None
     messages, _ = channel.read_messages(run_dir, 0)
     assert messages == []  # it never started the run
+    assert channel.heartbeat_age(run_dir) is None
 
 
 def test_a_stand_by_records_the_worker_its_dead_launcher_did_not(settings: Settings) -> None:
@@ -288,3 +289,32 @@ def test_a_stand_by_records_the_worker_its_dead_launcher_did_not(settings: Setti
         assert "reattached" in _kinds(api, job["id"])
         assert api.post(job["id"], "reset").status_code == 200
         assert api.wait(job["id"], "succeeded")["result"]["passes_done"] == 2
+
+
+def test_a_job_claimed_but_never_started_is_queued_again_and_runs_once(settings: Settings) -> None:
+    """The service died between claiming a job (``running``) and starting its worker: the next
+    supervisor finds no worker for it, on any executor, and queues it again rather than failing it."""
+    from sqlalchemy import create_engine, text
+
+    settings = settings.model_copy(update={"max_concurrent_jobs": 1})
+    with running_service(settings) as api:
+        holder = api.submit("scrape", STUCK_SCRAPE)  # keeps the one slot while the service is down
+        api.wait(holder["id"], "needs_attention")
+        claimed = api.submit("scrape", {"policy": "scripted", "regions": 1, "passes": 1})
+        assert api.job(claimed["id"])["state"] == "queued"
+    engine = create_engine(settings.sqlalchemy_url)
+    with engine.begin() as connection:  # as if the launcher had died just after its claim's commit
+        connection.execute(
+            text("update jobs set state = 'running', started_at = created_at where id = :id"), {"id": claimed["id"]}
+        )
+    engine.dispose()
+    with running_service(settings) as api:
+        api.wait(claimed["id"], "queued")
+        queued_again = [e for e in api.events(claimed["id"]) if e["kind"] == "state" and e["data"]["to"] == "queued"]
+        assert len(queued_again) == 1 and "stopped before starting its worker" in queued_again[0]["message"]
+        assert api.post(holder["id"], "reset").status_code == 200
+        assert api.wait(holder["id"], "succeeded")
+        done = api.wait(claimed["id"], "succeeded")
+        assert done["result"]["passes_done"] == 1
+        started = [e for e in api.events(claimed["id"]) if e["kind"] == "worker_started"]
+        assert len(started) == 1, started

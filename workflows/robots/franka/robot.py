@@ -73,6 +73,7 @@ _CLEARANCE = 0.03  # m above the rim for moves between regions and to the holder
 _PRESS_MEMORY_STEPS = 5
 _CLEARANCE_MARGIN = 0.001
 _HOLDER_TOLERANCE = 0.001  # m: how close to its holder pose the blade tip is brought before grasp or release
+_HOLDER_TRIES = 3  # descents into the holder before the scraper is kept in hand and a person is asked
 _LOWER, _UPPER = np.array(JOINT_LOWER) + 0.02, np.array(JOINT_UPPER) - 0.02
 
 
@@ -321,24 +322,26 @@ class FrankaScrapingRobot:
                 if time.monotonic() > deadline:
                     raise RobotUnreachable(f"robot unreachable while {doing}: the motion did not end in 120 s")
 
-    def _move_tcp(self, target: np.ndarray, doing: str, settle: bool = False) -> None:
+    def _move_tcp(self, target: np.ndarray, doing: str, settle: bool = False) -> bool:
         """The blade tip to ``target``; with ``settle``, also until it is there within 1 mm (a joint
         motion ends on its trajectory's clock, and an arm that lags it is still on its way): for the
-        tool holder, whose bores leave the scraper a couple of millimetres."""
+        tool holder, whose bores leave the scraper a couple of millimetres. Whether it got there
+        (always True without ``settle``)."""
         for _ in range(3 if settle else 1):
             with franky_errors(doing):
                 q = self._ik(target)
             self._move_joints(q, doing)
             if not settle:
-                return
+                return True
             with franky_errors(doing):
                 for _ in range(25):  # up to 1 s of robot time for the arm to catch up
                     if np.linalg.norm(self._tcp() - target) < _HOLDER_TOLERANCE:
-                        return
+                        return True
                     self._wait_robot_time(0.04, doing)
         logger.warning(
             "%s: the blade tip stopped %.1f mm from its place", doing, 1e3 * np.linalg.norm(self._tcp() - target)
         )
+        return False
 
     def _lift_out(self, doing: str) -> None:
         """Straight up above the rim, when the blade is in or near the vial."""
@@ -370,11 +373,24 @@ class FrankaScrapingRobot:
         saved = self._rotation
         place = np.asarray(holder.position)
         above = place + np.array([0.0, 0.0, self.config.holder_approach])
-        self._move_tcp(above, doing)
         with franky_errors(doing):
             if grasp:
                 self.gripper.move(0.04, 0.05)
-        self._move_tcp(place, doing, settle=True)
+        # Over the holder's bore first, then straight down: an arm that lags its motion (a busy
+        # controller) would otherwise come down on the bore's rim.
+        for _ in range(_HOLDER_TRIES):
+            self._move_tcp(above, doing, settle=True)
+            if self._move_tcp(place, doing, settle=True):
+                break
+        else:
+            with franky_errors(doing):
+                off = 1e3 * float(np.linalg.norm(self._tcp() - place))
+            self._move_tcp(above, doing)
+            held = "it was not taken" if grasp else "it is still in the hand, held: put it in its holder by hand"
+            raise RobotFault(
+                f"{doing}: the blade tip could not be brought to its holder place ({off:.1f} mm from it after "
+                f"{_HOLDER_TRIES} tries); {held}"
+            )
         with franky_errors(doing):
             if grasp:
                 width = 2 * self.spec.scraper.handle_radius
