@@ -49,7 +49,7 @@ from server.jobs.broadcast import ALL_JOBS, Broadcaster
 from server.jobs.executor import Executor, ExitStatus, WorkerHandle
 from server.jobs.lock import StoreLock
 from server.jobs.states import ACTIVE, TERMINAL, IllegalTransition, JobState
-from server.jobs.store import add_event, transition
+from server.jobs.store import add_event, change_details, transition
 from server.jobs.transport import Transport
 from server.models import Job, RobotLease, utcnow
 from server.settings import Settings
@@ -660,7 +660,12 @@ class Supervisor:
         self.wake()
         return job
 
-    def _operator_action(self, job_id: str, change: Callable[[Session, Job], None]) -> Job:
+    def change_details(self, job_id: str, changes: dict[str, str | None], by: str) -> Job:
+        """Set a job's name, sample or notes (store.change_details: one event says who changed what),
+        a compare-and-set as every other write of the row: the supervisor may write it meanwhile."""
+        return self._operator_action(job_id, lambda session, job: change_details(session, job, changes, by))
+
+    def _operator_action(self, job_id: str, change: Callable[[Session, Job], object]) -> Job:
         """Apply ``change`` as a compare-and-set: re-read and re-check while another writer wins."""
         for _ in range(OPERATOR_TRIES):
             with self._session() as session:

@@ -15,7 +15,6 @@ from fastapi.exceptions import RequestValidationError
 from fastapi.responses import FileResponse, RedirectResponse, Response
 from fastapi.sse import EventSourceResponse, ServerSentEvent
 from sqlalchemy.exc import OperationalError, SQLAlchemyError
-from sqlalchemy.orm.exc import StaleDataError
 
 from server.api.deps import OperatorDep, SessionDep, SettingsDep, SupervisorDep, ViewerDep
 from server.api.errors import SUBMIT_ERRORS, storage_error
@@ -25,7 +24,7 @@ from server.jobs.broadcast import ALL_JOBS
 from server.jobs.metrics import job_metrics
 from server.jobs.params import JobKind, PolicyRefError, TrainedPolicyRef, validate_params
 from server.jobs.states import ACTIVE, TERMINAL, IllegalTransition, JobState
-from server.jobs.store import JOB_DETAILS, JobFilter, change_details, create_job, list_events, list_jobs
+from server.jobs.store import JOB_DETAILS, JobFilter, create_job, list_events, list_jobs
 from server.models import Job
 from server.robots import UnknownRobot
 from server.schemas import JobCreate, JobEventPublic, JobFile, JobPublic, JobsPublic, JobUpdate
@@ -195,37 +194,17 @@ async def read_job(request: Request, session: SessionDep, _: ViewerDep, job_id: 
 
 
 @router.patch("/{job_id}", responses={**NOT_FOUND, **UNAVAILABLE})
-def update_job(request: Request, session: SessionDep, who: OperatorDep, job_id: str, body: JobUpdate) -> JobPublic:
+def update_job(
+    request: Request, session: SessionDep, supervisor: SupervisorDep, who: OperatorDep, job_id: str, body: JobUpdate
+) -> JobPublic:
     """Change a job's name, sample or notes (those sent; null clears one); each change is an event."""
     changes = body.model_dump(include=body.model_fields_set)
     if not changes:
         raise RequestValidationError(
             [{"loc": ["body"], "msg": f"send at least one of {', '.join(JOB_DETAILS)}", "type": "value_error"}]
         )
-    for _ in range(5):  # a compare-and-set on the row: the supervisor may write it meanwhile
-        job = get_job(session, job_id)
-        made = change_details(session, job, changes, who.who)
-        try:
-            session.commit()
-        except StaleDataError:
-            session.rollback()
-            continue
-        except SQLAlchemyError as err:
-            with contextlib.suppress(SQLAlchemyError):
-                session.rollback()
-            raise HTTPException(
-                status.HTTP_503_SERVICE_UNAVAILABLE,
-                f"the job store refused the change ({err.__class__.__name__}): try again",
-            ) from err
-        break
-    else:
-        raise HTTPException(status.HTTP_503_SERVICE_UNAVAILABLE, f"job {job_id} kept changing meanwhile: try again")
-    public = JobPublic.of(job, request.app.state.viewers)
-    if made:  # live pages and lists see it at once
-        item = {"type": "job", "job": public.model_dump(mode="json")}
-        request.app.state.broadcaster.publish(job.id, item)
-        request.app.state.broadcaster.publish(ALL_JOBS, item)
-    return public
+    get_job(session, job_id)
+    return JobPublic.of(supervisor.change_details(job_id, changes, who.who), request.app.state.viewers)
 
 
 @router.post("/{job_id}/abort", responses={**NOT_FOUND, **CONFLICT, **UNAVAILABLE})
