@@ -197,7 +197,7 @@ class Driver:
     def call(self, job_id: str, method: str, args: list[Any]) -> Any:
         if method not in {
             "read_messages",
-            "send_command",
+            "send_wire",
             "heartbeat_age",
             "read_exit",
             "read_worker_id",

@@ -271,7 +271,7 @@ class RayTransport:
 
     def send_command(self, command: Command) -> None:
         try:
-            self._call("send_command", to_wire(command))
+            self._call("send_wire", to_wire(command))
         except HostGone:
             self.local.send_command(command)
         except RayUnavailable as err:

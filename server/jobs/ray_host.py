@@ -24,6 +24,7 @@ from typing import Any
 
 from server.jobs import channel
 from server.jobs.executor import process_start_time
+from server.jobs.transport import JobDirectory
 from workflows.files import append_jsonl
 from workflows.processes import die_with_parent
 
@@ -49,13 +50,13 @@ def node_jobs_dir(node_id: str) -> Path:
     return Path(configured) if configured else Path(tempfile.gettempdir()) / "scrapelab-ray-jobs" / node_id[:12]
 
 
-class JobHost:
-    """One job's worker on this node, and its directory."""
+class JobHost(JobDirectory):
+    """One job's worker on this node, and its directory (read as a local worker's: JobDirectory)."""
 
     def __init__(self, job_id: str, node_id: str) -> None:
+        super().__init__(node_jobs_dir(node_id) / job_id)
         self.job_id = job_id
         self.node_id = node_id
-        self.run_dir = node_jobs_dir(node_id) / job_id
         self.process: subprocess.Popen[bytes] | None = None
         self.worker_id: str | None = None
 
@@ -116,24 +117,10 @@ class JobHost:
             with contextlib.suppress(ProcessLookupError, PermissionError):
                 os.killpg(self.process.pid, sig)
 
-    # -- the files of channel.py ----------------------------------------------------------------
-    def read_messages(self, offset: int) -> tuple[list[dict[str, Any]], int]:
-        return channel.read_messages(self.run_dir, offset)
-
-    def send_command(self, wire: dict[str, Any]) -> None:
+    # -- the files of channel.py (the rest are JobDirectory's) ---------------------------------------
+    def send_wire(self, wire: dict[str, Any]) -> None:
+        """A command as the service sent it over Ray: already in its wire form."""
         append_jsonl(self.run_dir / channel.COMMANDS, wire)
-
-    def heartbeat_age(self) -> float | None:
-        return channel.heartbeat_age(self.run_dir)
-
-    def read_exit(self) -> dict[str, Any] | None:
-        return channel.read_exit(self.run_dir)
-
-    def read_worker_id(self) -> str | None:
-        return channel.read_worker_id(self.run_dir)
-
-    def log_tail(self, lines: int = 1) -> str:
-        return channel.log_tail(self.run_dir, lines)
 
     # -- the job's files, for the copy back -------------------------------------------------------
     def list_files(self) -> list[tuple[str, int]]:
