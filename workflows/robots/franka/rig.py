@@ -35,7 +35,8 @@ commanded width itself, so fingers stopped on a handle of that width squeeze it 
 force, and two soft pads with point contacts would let a 16 cm lever slip under scraping loads. So
 while the fingers hold the handle (closing: the commanded width at most the handle's diameter plus
 1 mm; closed on it: the measured width within 1.5 mm of it; the handle's axis between the pads), the
-rig welds the scraper to the hand where it is, a rigid grip; commanding the fingers open
+rig welds the scraper to the hand, a rigid grip, centred and aligned between the pads as a
+parallel gripper's V-grooved fingers hold a round handle; commanding the fingers open
 (``Gripper.move`` wider) releases the weld and the scraper is a free body again, which gravity
 settles in the holder. The ``tool`` request reports the scraper's pose and whether it is held.
 """
@@ -437,16 +438,18 @@ class ScrapingRig:
             self._weld_to_hand()
 
     def _weld_to_hand(self) -> None:
-        """Weld the scraper to the hand where it is now (no jump): the fingers hold it rigidly."""
+        """Weld the scraper to the hand as a parallel gripper's V-grooved fingers hold it: the handle
+        centred between the pads and aligned with the hand (the scraper's frame is then the hand's,
+        as a bolted one's), at the height along the handle where the fingers met it. A scraper that
+        stood a millimetre or two off in its holder's bores is pulled straight as the fingers close,
+        so the blade tip is where the controller's tool offset says, and goes back into the bores."""
         data = self.data
         eq = self.model.eq_data[self._grip]
         hand_rot = data.xmat[self._hand_body].reshape(3, 3)
-        eq[:3] = hand_rot.T @ (data.xpos[self._scraper_body] - data.xpos[self._hand_body])  # in the hand's frame
+        along = float((hand_rot.T @ (data.xpos[self._scraper_body] - data.xpos[self._hand_body]))[2])
+        eq[:3] = (0.0, 0.0, along)  # the scraper's origin, in the hand's frame
         eq[3:6] = 0.0
-        inverse, relative = np.zeros(4), np.zeros(4)
-        mujoco.mju_negQuat(inverse, data.xquat[self._scraper_body])
-        mujoco.mju_mulQuat(relative, inverse, data.xquat[self._hand_body])
-        eq[6:10] = relative
+        eq[6:10] = (1.0, 0.0, 0.0, 0.0)  # the scraper's orientation is the hand's
         eq[10] = 1.0
         data.eq_active[self._grip] = 1
 
