@@ -90,17 +90,22 @@ def test_abort_during_training_saves_and_stops_with_no_process_left(service: Api
     assert {"model_latest.zip", "config.yaml", "result.json", "progress.json"} <= files
 
 
-def test_abort_of_an_experiment_stops_every_seed(service: Api) -> None:
-    job = service.submit("train", {**TRAIN_LONG, "seeds": [0, 1], "workers": 2})
-    service.wait(
-        job["id"],
-        "running",
-        until=lambda j: len(j["progress"].get("seeds", {})) == 2 and j["progress"]["steps"] > 100,
-        timeout=120,
-    )
-    pgid = worker_pid(job, service.settings)
-    assert service.post(job["id"], "abort").status_code == 200
-    done = service.wait(job["id"], "aborted", timeout=90)
+def test_abort_of_an_experiment_stops_every_seed(settings: Settings) -> None:
+    # The grace of a service (10 s, then SIGTERM, then 5 s to SIGKILL), not this module's 3 + 3 s: on
+    # a busy machine a seed on Ray may take longer than 6 s to save, end and send its files back.
+    settings = settings.model_copy(update={"abort_grace_s": 10.0, "kill_grace_s": 5.0})
+    with running_service(settings) as service:
+        job = service.submit("train", {**TRAIN_LONG, "seeds": [0, 1], "workers": 2})
+        service.wait(
+            job["id"],
+            "running",
+            until=lambda j: len(j["progress"].get("seeds", {})) == 2 and j["progress"]["steps"] > 100,
+            timeout=120,
+        )
+        pgid = worker_pid(job, service.settings)
+        assert service.post(job["id"], "abort").status_code == 200
+        done = service.wait(job["id"], "aborted", timeout=90)
+    assert done["result"] is not None, done["exit_reason"]
     assert set(done["result"]["exit_codes"]) == {"0", "1"}
     assert wait_group_gone(pgid)
     # The seeds' own processes too (on Ray they ran in the nodes' actors, outside the worker's group).
