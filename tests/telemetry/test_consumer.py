@@ -117,6 +117,22 @@ def test_a_recorder_in_a_child_process_records_the_run(tmp_path):
     assert temporal_rows(path)[paths.FORCE] == summary["control_steps"]
 
 
+def test_a_sigterm_for_the_run_leaves_its_recorder_writing_to_the_end(tmp_path):
+    """The supervisor escalates an abort with SIGTERM to the job's whole process group (a Ctrl-C
+    reaches the terminal's): the run stops in order, so its recorder must not die of it."""
+    params = tiny_params()
+    path = tmp_path / "recording.rrd"
+    recorder = SubprocessConsumer(RECORDER, path, scene=tiny_scene())
+    assert recorder.info["path"] == str(path)  # the child is up, its handlers set
+    os.kill(recorder.process.pid, signal.SIGTERM)
+    os.kill(recorder.process.pid, signal.SIGINT)
+    summary = run_scrape(params, telemetry=recorder.sink)
+    recorder.close()
+    assert recorder.process.returncode == 0
+    assert recorder.info["frames_written"] == summary["control_steps"]
+    assert temporal_rows(path)[paths.FORCE] == summary["control_steps"]
+
+
 def test_a_stalled_telemetry_process_costs_the_run_frames_not_time(tmp_path):
     """A child that stops reading (here: stopped by SIGSTOP, like a hung viewer) fills its pipe; the
     run goes on, frames beyond the bounded backlog are dropped and counted, the rest is kept."""

@@ -43,6 +43,7 @@ import logging
 import os
 import pickle
 import select
+import signal
 import subprocess
 import sys
 import threading
@@ -128,7 +129,15 @@ def _describe(consumer: BackgroundConsumer) -> dict[str, Any]:
 
 
 def host(data_fd: int, reply_fd: int) -> None:
-    """The child's side: build the consumer the first frame names, feed it every batch that follows."""
+    """The child's side: build the consumer the first frame names, feed it every batch that follows.
+
+    It ignores SIGTERM and SIGINT: they are for the run (a supervisor's escalation of an abort is
+    sent to the job's whole process group, a Ctrl-C to the terminal's), which then stops and closes
+    its telemetry in order, so that the recording of a stopped run is complete. It ends when the
+    run closes it or its pipe ends (the run's process has gone, even by SIGKILL); SIGKILL ends it.
+    """
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
     # Below the run it watches: where they compete for a core, the robot's control loop goes first.
     with contextlib.suppress(OSError):
