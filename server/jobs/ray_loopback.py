@@ -26,9 +26,27 @@ from server.jobs.ray_host import NODE_JOBS_DIR
 
 def free_port() -> int:
     """A port free on loopback now (jobs/ may not import the service's telemetry, which has one too)."""
-    with socket.socket() as sock:
-        sock.bind(("127.0.0.1", 0))
-        return int(sock.getsockname()[1])
+    return free_ports(1)[0]
+
+
+def free_ports(count: int, taken: set[int] | None = None) -> list[int]:
+    """``count`` distinct ports free on loopback now, none of ``taken``: their sockets are held open
+    together while they are picked (one closed before the next is bound may be handed out again,
+    and Ray refuses two components on one port)."""
+    sockets: list[socket.socket] = []
+    ports: list[int] = []
+    try:
+        while len(ports) < count:
+            sock = socket.socket()
+            sockets.append(sock)
+            sock.bind(("127.0.0.1", 0))
+            port = int(sock.getsockname()[1])
+            if port not in (taken or set()) and port not in ports:
+                ports.append(port)
+    finally:
+        for sock in sockets:
+            sock.close()
+    return ports
 
 
 LOOPBACK_ENV = {
@@ -82,6 +100,7 @@ class LoopbackCluster:
     root: Path = field(default_factory=lambda: Path(tempfile.mkdtemp(prefix="srl-ray-")))
     port: int = field(default_factory=free_port)
     nodes: list[LoopbackNode] = field(default_factory=list)
+    ports: set[int] = field(default_factory=set)  # every port handed to a node of this cluster
 
     @property
     def address(self) -> str:
@@ -90,6 +109,8 @@ class LoopbackCluster:
     def _start(self, name: str, head: bool, cpus: int, resources: dict[str, float]) -> subprocess.Popen[bytes]:
         node = LoopbackNode(self.root / name, resources)
         self.nodes.append(node)
+        ports = free_ports(5, self.ports | {self.port})  # nodes start side by side: none shares one
+        self.ports.update(ports)
         command = [
             _ray_cli(),
             "start",
@@ -98,17 +119,17 @@ class LoopbackCluster:
             f"--temp-dir={node.temp_dir}",
             f"--num-cpus={cpus}",
             "--object-store-memory=100000000",
-            f"--dashboard-agent-listen-port={free_port()}",
-            f"--metrics-export-port={free_port()}",
-            f"--runtime-env-agent-port={free_port()}",
-            f"--dashboard-agent-grpc-port={free_port()}",
+            f"--dashboard-agent-listen-port={ports[0]}",
+            f"--metrics-export-port={ports[1]}",
+            f"--runtime-env-agent-port={ports[2]}",
+            f"--dashboard-agent-grpc-port={ports[3]}",
         ]
         if head:
             command += [
                 "--head",
                 f"--port={self.port}",
                 "--include-dashboard=false",
-                f"--ray-client-server-port={free_port()}",
+                f"--ray-client-server-port={ports[4]}",
             ]
         else:
             command += [f"--address={self.address}"]
