@@ -5,12 +5,15 @@ from __future__ import annotations
 
 import time
 from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
 import httpx
+import msgspec
 import pytest
 import viser
-from websockets.sync.client import connect
+from viser._messages import ViewerCameraMessage
+from websockets.sync.client import ClientConnection, connect
 
 from server.viewer_processes import PROCESS_DIR, Identity, holders
 from tests.server.conftest import SMALL_SCRAPE, Api, kill_leftover_workers, make_settings, running_service, wait_for
@@ -28,26 +31,58 @@ def api(tmp_path: Path) -> Iterator[Api]:
         kill_leftover_workers(settings)
 
 
-def open_replay(api: Api, job_id: str) -> tuple[int, Identity]:
+@contextmanager
+def watching(port: int) -> Iterator[ClientConnection]:
+    """A browser's side of viser's protocol: its protocol name, then its camera. viser counts a
+    client as connected only from its first camera message (a bare websocket is not one)."""
+    with connect(f"ws://127.0.0.1:{port}/", subprotocols=[f"viser-v{viser.__version__}"], open_timeout=10) as ws:
+        camera = ViewerCameraMessage(
+            wxyz=(1.0, 0.0, 0.0, 0.0),
+            position=(0.0, -1.0, 0.5),
+            fov=1.0,
+            near=0.01,
+            far=100.0,
+            image_height=480,
+            image_width=640,
+            look_at=(0.0, 0.0, 0.0),
+            up_direction=(0.0, 0.0, 1.0),
+        )
+        ws.send(msgspec.msgpack.encode(camera.as_serializable_dict()))
+        yield ws
+
+
+def replay_port(api: Api, job_id: str) -> int:
     redirect = api.client.get(f"/api/jobs/{job_id}/viser", follow_redirects=False)
     assert redirect.status_code == 307, redirect.text
-    port = int(redirect.headers["location"].rstrip("/").rsplit(":", 1)[1])
-    assert httpx.get(f"http://127.0.0.1:{port}/", timeout=10).status_code == 200
+    return int(redirect.headers["location"].rstrip("/").rsplit(":", 1)[1])
+
+
+def replay_process(port: int) -> Identity:
     (process,) = holders(port) or [None]
     assert process is not None, f"nothing listens on the replay's port {port}"
-    return port, process
+    return process
+
+
+def open_replay(api: Api, job_id: str) -> tuple[int, Identity]:
+    port = replay_port(api, job_id)
+    assert httpx.get(f"http://127.0.0.1:{port}/", timeout=10).status_code == 200
+    return port, replay_process(port)
 
 
 def test_an_unwatched_replay_ends_a_watched_one_stays_and_it_starts_again_on_demand(api: Api) -> None:
     job = api.wait(api.submit("scrape", SMALL_SCRAPE)["id"], "succeeded")
     records = api.settings.data_dir / PROCESS_DIR
 
-    port, first = open_replay(api, job["id"])
-    # A browser on it (viser's own protocol name): the replay stays past its idle time.
-    with connect(f"ws://127.0.0.1:{port}/", subprotocols=[f"viser-v{viser.__version__}"], open_timeout=10) as ws:
+    port = replay_port(api, job["id"])
+    # A browser on it at once, as the dashboard's page does: the replay stays past its idle time.
+    # (It is looked up among the processes only once watched: under load that scan of /proc can
+    # take longer than the idle time.)
+    with watching(port) as ws:
+        first = replay_process(port)
         time.sleep(IDLE_S + 3)
         assert first.alive(), "a replay ended while a browser was watching it"
-        ws.ping()
+        assert ws.ping().wait(10), "the replay stopped answering the browser watching it"
+        assert httpx.get(f"http://127.0.0.1:{port}/", timeout=10).status_code == 200
     # Nobody watches now: it ends by itself, and the service forgets it.
     wait_for(lambda: not first.alive(), IDLE_S + 30, "the unwatched replay to end")
     wait_for(lambda: not list(records.glob(f"replay-{job['id']}.*.json")), 20, "its pid file to be forgotten")
