@@ -13,7 +13,9 @@ import msgspec
 import pytest
 import viser
 from viser._messages import ViewerCameraMessage
-from websockets.sync.client import ClientConnection, connect
+from websockets.sync.client import connect
+from websockets.sync.connection import Connection
+from websockets.typing import Subprotocol
 
 from server.viewer_processes import PROCESS_DIR, Identity, holders
 from tests.server.conftest import SMALL_SCRAPE, Api, kill_leftover_workers, make_settings, running_service, wait_for
@@ -32,10 +34,11 @@ def api(tmp_path: Path) -> Iterator[Api]:
 
 
 @contextmanager
-def watching(port: int) -> Iterator[ClientConnection]:
+def watching(port: int) -> Iterator[Connection]:
     """A browser's side of viser's protocol: its protocol name, then its camera. viser counts a
     client as connected only from its first camera message (a bare websocket is not one)."""
-    with connect(f"ws://127.0.0.1:{port}/", subprotocols=[f"viser-v{viser.__version__}"], open_timeout=10) as ws:
+    protocol = Subprotocol(f"viser-v{viser.__version__}")
+    with connect(f"ws://127.0.0.1:{port}/", subprotocols=[protocol], open_timeout=10) as ws:
         camera = ViewerCameraMessage(
             wxyz=(1.0, 0.0, 0.0, 0.0),
             position=(0.0, -1.0, 0.5),
@@ -58,8 +61,9 @@ def replay_port(api: Api, job_id: str) -> int:
 
 
 def replay_process(port: int) -> Identity:
-    (process,) = holders(port) or [None]
-    assert process is not None, f"nothing listens on the replay's port {port}"
+    found = holders(port)
+    assert found, f"nothing listens on the replay's port {port}"
+    (process,) = found
     return process
 
 
