@@ -199,10 +199,11 @@ def test_a_bad_or_ended_session_is_401_and_forgotten(closed: Api, how: str) -> N
 
 
 def test_an_expired_session_is_401(tmp_path: Path) -> None:
-    with running_service(make_settings(tmp_path / "data", session_ttl_s=0.5)) as api:
+    # Long enough for the first request to be in time on a loaded machine (0.5 s was not always).
+    with running_service(make_settings(tmp_path / "data", session_ttl_s=3.0)) as api:
         cookie = sign_in(api, "viewer").cookies[COOKIE]
         assert api.client.get("/api/jobs", headers=with_cookie(cookie)).status_code == 200
-        time.sleep(0.6)
+        time.sleep(3.1)
         assert api.client.get("/api/stream", headers=with_cookie(cookie)).status_code == 401
         # Reads are public here: once the browser has dropped the cookie, it reads anonymously again.
         assert api.client.get("/api/jobs").status_code == 200
