@@ -64,6 +64,24 @@ class StageLearningRate:
         return self.start + (self.end - self.start) * done
 
 
+def entropy_coefficient(model: BaseAlgorithm) -> float | None:
+    """The entropy coefficient SAC/TQC use now (learnt when 'auto'), or None for another algorithm."""
+    log_coef = getattr(model, "log_ent_coef", None)
+    if log_coef is not None:
+        return round(float(torch.exp(log_coef.detach()).item()), 6)
+    fixed = getattr(model, "ent_coef_tensor", None)
+    return None if fixed is None else round(float(fixed.item()), 6)
+
+
+def restart_entropy_coefficient(model: BaseAlgorithm, value: float) -> None:
+    """Set the automatic entropy coefficient to ``value`` (it goes on adapting from there)."""
+    log_coef = getattr(model, "log_ent_coef", None)
+    if log_coef is None:
+        raise ValueError("ent_coef_reset needs the automatic entropy coefficient of SAC or TQC (ent_coef 'auto')")
+    with torch.no_grad():
+        log_coef.fill_(math.log(value))
+
+
 def build_model(config: TrainConfig, env: GoalScaling, tensorboard_dir: Path | None) -> BaseAlgorithm:
     hp = config.hyperparams
     policy_kwargs: dict[str, Any] = {"net_arch": list(hp.net_arch), "activation_fn": ACTIVATIONS[hp.activation]}
@@ -167,6 +185,7 @@ class TrainingRun:
             "wall_s": round(time.monotonic() - self._started, 2),
             "stage": self.current_stage.name,
             "learning_rate": float(model.lr_schedule(1.0 - model.num_timesteps / model._total_timesteps)),
+            "ent_coef": entropy_coefficient(model),
             **result.as_dict(),
         }
         append_jsonl(self.metrics_path, record)
@@ -214,9 +233,17 @@ class TrainingRun:
             if stage.reward is not None:
                 env.set_reward(stage.reward)
                 self.eval_env.set_reward(stage.reward)
+            if stage.ent_coef_reset is not None:
+                restart_entropy_coefficient(model, stage.ent_coef_reset)
             append_jsonl(
                 self.metrics_path,
-                {"type": "stage", "steps": int(model.num_timesteps), "stage": stage.name, "index": index},
+                {
+                    "type": "stage",
+                    "steps": int(model.num_timesteps),
+                    "stage": stage.name,
+                    "index": index,
+                    "ent_coef": entropy_coefficient(model),
+                },
             )
             evaluation.begin_stage(stage, model.num_timesteps)
             # "Best" is judged on the current stage's task: a policy that mastered an easier stage
