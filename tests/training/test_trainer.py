@@ -236,13 +236,12 @@ def test_a_stage_can_decay_its_learning_rate_to_settle(tmp_path, tiny_config):
     assert params["actor.optimizer"]["param_groups"][0]["lr"] == pytest.approx(1e-5)  # the last update's
 
 
-def test_a_stage_can_restart_the_entropy_coefficient_to_explore_again(tmp_path, tiny_config):
-    # The paper's two-stage curriculum: by the time the top-of-vial stage is mastered the learnt
-    # entropy coefficient has fallen, so the outside start is explored with little noise. A stage may
-    # restart it; it adapts on from there. The coefficient in use is in every stage and eval record.
+def test_every_stage_and_evaluation_says_the_entropy_coefficient_in_use(tmp_path, tiny_config):
+    # What TQC's automatic entropy coefficient (its exploration noise) was when a stage began and at
+    # each evaluation: what one reads to tell whether a new stage is explored with little noise.
     stages = [
         {"name": "top", "start": START_INSIDE_TOP.model_dump(), "max_steps": 150},
-        {"name": "outside", "start": START_OUTSIDE.model_dump(), "max_steps": 150, "ent_coef_reset": 0.5},
+        {"name": "outside", "start": START_OUTSIDE.model_dump(), "max_steps": 150},
     ]
     train(tiny_config(curriculum=stages), tmp_path)
     records = read_jsonl(tmp_path / "metrics.jsonl")
@@ -250,16 +249,8 @@ def test_a_stage_can_restart_the_entropy_coefficient_to_explore_again(tmp_path, 
     ends = {r["stage"]: r["ent_coef"] for r in records if r["type"] == "eval"}
     assert starts["top"] == pytest.approx(1.0)  # SB3's 'auto' starts at 1
     assert ends["top"] < 0.99  # it fell while the first stage learnt
-    assert starts["outside"] == pytest.approx(0.5)  # restarted, not carried over
-    assert ends["outside"] != pytest.approx(0.5)  # and adapting again
-
-
-def test_an_entropy_restart_needs_the_automatic_coefficient(tiny_config):
-    stages = [{"name": "outside", "start": START_OUTSIDE.model_dump(), "max_steps": 10, "ent_coef_reset": 0.5}]
-    with pytest.raises(ValidationError, match="set hyperparams.ent_coef to 'auto'"):
-        tiny_config(curriculum=stages, hyperparams={"ent_coef": 0.1})
-    with pytest.raises(ValidationError, match="ent_coef_reset"):
-        CurriculumStage(name="s", start=START_OUTSIDE, max_steps=10, ent_coef_reset=0.0)
+    assert starts["outside"] == pytest.approx(ends["top"], rel=0.05)  # carried on into the next stage
+    assert ends["outside"] < starts["outside"]
 
 
 def test_a_stage_learning_rate_end_is_validated():

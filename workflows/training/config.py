@@ -116,16 +116,6 @@ class CurriculumStage(_Model):
             "stage that settles instead of forgetting what it learnt).",
         ),
     ] = None
-    ent_coef_reset: Annotated[
-        float | None,
-        Field(
-            gt=0.0,
-            le=10.0,
-            description="Restart the automatic entropy coefficient at this value when the stage begins "
-            "(ent_coef 'auto' only): a policy that mastered the stage before has shrunk its exploration "
-            "noise, and a new start region needs it back.",
-        ),
-    ] = None
 
 
 class EvalConfig(_Model):
@@ -172,17 +162,6 @@ class TrainConfig(_Model):
         if value not in {"auto", "cpu", "cuda"} and not value.startswith("cuda:"):
             raise ValueError(f"device must be auto, cpu, cuda or cuda:N, not {value!r}")
         return value
-
-    @model_validator(mode="after")
-    def _entropy_reset_needs_auto(self) -> Self:
-        resets = [stage.name for stage in self.curriculum or [] if stage.ent_coef_reset is not None]
-        if resets and not isinstance(self.hyperparams.ent_coef, str):
-            raise ValueError(
-                f"curriculum stage {resets[0]!r} sets ent_coef_reset, which restarts the automatic entropy "
-                f"coefficient: set hyperparams.ent_coef to 'auto' (it is {self.hyperparams.ent_coef}) or drop "
-                "ent_coef_reset"
-            )
-        return self
 
     def stages(self) -> list[CurriculumStage]:
         """The stages to run: the curriculum, or one stage on the env's default start."""

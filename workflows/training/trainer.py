@@ -73,15 +73,6 @@ def entropy_coefficient(model: BaseAlgorithm) -> float | None:
     return None if fixed is None else round(float(fixed.item()), 6)
 
 
-def restart_entropy_coefficient(model: BaseAlgorithm, value: float) -> None:
-    """Set the automatic entropy coefficient to ``value`` (it goes on adapting from there)."""
-    log_coef = getattr(model, "log_ent_coef", None)
-    if log_coef is None:
-        raise ValueError("ent_coef_reset needs the automatic entropy coefficient of SAC or TQC (ent_coef 'auto')")
-    with torch.no_grad():
-        log_coef.fill_(math.log(value))
-
-
 def build_model(config: TrainConfig, env: GoalScaling, tensorboard_dir: Path | None) -> BaseAlgorithm:
     hp = config.hyperparams
     policy_kwargs: dict[str, Any] = {"net_arch": list(hp.net_arch), "activation_fn": ACTIVATIONS[hp.activation]}
@@ -233,8 +224,6 @@ class TrainingRun:
             if stage.reward is not None:
                 env.set_reward(stage.reward)
                 self.eval_env.set_reward(stage.reward)
-            if stage.ent_coef_reset is not None:
-                restart_entropy_coefficient(model, stage.ent_coef_reset)
             append_jsonl(
                 self.metrics_path,
                 {
