@@ -38,7 +38,11 @@ def watching(port: int) -> Iterator[Connection]:
     """A browser's side of viser's protocol: its protocol name, then its camera. viser counts a
     client as connected only from its first camera message (a bare websocket is not one)."""
     protocol = Subprotocol(f"viser-v{viser.__version__}")
-    with connect(f"ws://127.0.0.1:{port}/", subprotocols=[protocol], open_timeout=10) as ws:
+    # Read as fast as it comes (no bound on the queue, as a browser): a reader that falls behind
+    # stops reading the socket, and a pong queued behind the scene it is sent is never seen.
+    with connect(
+        f"ws://127.0.0.1:{port}/", subprotocols=[protocol], open_timeout=10, max_size=None, max_queue=None
+    ) as ws:
         camera = ViewerCameraMessage(
             wxyz=(1.0, 0.0, 0.0, 0.0),
             position=(0.0, -1.0, 0.5),
