@@ -93,6 +93,31 @@ def test_vial_in_rack_does_not_move_but_a_free_one_can_be_pushed_over(make_env):
             assert info["vial_displacement"] > 0.01 or info["vial_tilt"] > math.radians(20)
 
 
+def strongest_push_on_a_free_vial(make_env, mass: float, push: float) -> tuple[float, float]:
+    """The most wall force a blade pressing into a free vial of ``mass`` kg (while sliding down, as a
+    pass does) ever reaches, and how far the vial was pushed."""
+    env = make_env(vial={"in_rack": False, "mass": mass})
+    env.reset(seed=0)
+    strongest, info = 0.0, {}
+    for i in range(20):
+        action = [0.0, 1.0, 0.0] if i < 3 else [0.0, push, -0.3]
+        _, _, _, _, info = env.step(np.array(action, dtype=np.float32))
+        strongest = max(strongest, info["wall_force"])
+    return strongest, info["vial_displacement"]
+
+
+def test_a_free_vial_slides_before_the_blade_presses_it_hard_enough_to_scrape(make_env):
+    # Why docs/results.md says no controller can scrape the free 15 g vial: the bench's friction, not
+    # the blade, bounds the force; pushing harder only pushes the vial further.
+    threshold = make_env().unwrapped.spec_.powder.contact_threshold
+    light = [strongest_push_on_a_free_vial(make_env, 0.015, push) for push in (0.02, 0.2)]
+    for force, moved in light:
+        assert 0.0 < force < threshold / 5 and moved > 1e-3
+    assert light[1][1] > 2 * light[0][1]  # a harder push moves the vial further, not the force up
+    heavy, _ = strongest_push_on_a_free_vial(make_env, 0.3, 0.2)
+    assert heavy > threshold and heavy == pytest.approx(20 * light[1][0], rel=0.15)  # it scales with the weight
+
+
 def test_compute_reward_on_a_batch_equals_the_step_rewards(make_env):
     env = make_env()
     trace = run_scripted(env, seed=1)

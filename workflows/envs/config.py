@@ -119,7 +119,11 @@ class ForceBandSpec(_Spec):
     is covered with the friction and the floor included). Zero inside the band, never positive,
     bounded below by ``-(w_over + w_limit)`` however hard a peak.
 
-    Why these numbers (first principles, **not yet tuned by training experiments**):
+    Why these numbers: chosen from first principles (below), then put to experiment (docs/results.md,
+    section (c)): the variants tried beside them did worse (equal weights with less exploration
+    slammed the wall at the goal, 79 N; a steeper overshoot ramp, or success counted only within
+    20 N, taught the policy never to touch), and with these defaults on a flexible blade all 5 seeds
+    learn the skill by 3,000 steps, at 13.8-17.8 N peaks:
 
     - ``limit_n = 20``: the paper's retreat limit, the scraping run's default ``force_limit_n``.
     - ``max_n = 10``: half the limit. At 25 Hz the position-servoed arm adds about 160 N per unit of
