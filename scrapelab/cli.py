@@ -80,7 +80,7 @@ def _train(args: argparse.Namespace) -> int:
     else:
         config = build_config(DEFAULT_PRESET if args.preset is None else args.preset)
     updates = _given(algo=args.algo, env_id=args.env, steps=args.steps, seed=args.seed)
-    eval_updates = _given(every=args.eval_every, episodes=args.eval_episodes)
+    eval_updates = _given(every=args.eval_every, episodes=args.eval_episodes, final_episodes=args.final_eval_episodes)
     if eval_updates:
         updates["eval"] = {**config.eval.model_dump(), **eval_updates}
     if updates:
@@ -374,6 +374,12 @@ def build_parser() -> argparse.ArgumentParser:
     train.add_argument("--curriculum", action="store_true", help="use the config's curriculum, or the paper's")
     train.add_argument("--eval-every", type=int, help=f"environment steps (default {_default(EvalConfig, 'every')})")
     train.add_argument("--eval-episodes", type=int, help=f"default {_default(EvalConfig, 'episodes')}")
+    train.add_argument(
+        "--final-eval-episodes",
+        type=int,
+        help="when training ends, evaluate the kept policy (the best evaluation's) on this many fresh episodes "
+        f"(default {_default(EvalConfig, 'final_episodes')}: none)",
+    )
     train.add_argument("--out", required=True, help="run directory")
     train.set_defaults(func=_train)
 

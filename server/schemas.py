@@ -267,7 +267,11 @@ class PolicyPublic(BaseModel):
     job_name: str | None = Field(default=None, description="That job's name.")
     seed: int | None = Field(default=None, description="The seed of an experiment it is (for best: the best one).")
     best: bool = Field(default=False, description="Whether it names an experiment's best seed (by final evaluation).")
-    final_success: float | None = Field(default=None, description="Its last evaluation's success rate, 0 to 1.")
+    final_success: float | None = Field(
+        default=None,
+        description="Its success rate, 0 to 1: on fresh episodes where its run measured the kept policy "
+        "(eval.final_episodes), else its last evaluation's.",
+    )
 
 
 class RobotPublic(BaseModel):

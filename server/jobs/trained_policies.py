@@ -29,7 +29,8 @@ class TrainedPolicy:
     path: Path
     job: Job
     seed: int | None
-    final_success: float | None  # the last evaluation's success rate (0..1), if it was evaluated
+    final_success: float | None  # its success rate (0..1), if it was evaluated (see _final_success)
+    fresh_episodes: int | None = None  # the episodes of the kept policy's own evaluation, where measured
 
     @property
     def name(self) -> str:
@@ -42,17 +43,26 @@ def seeds_of(job: Job) -> list[int] | None:
     return [int(seed) for seed in seeds] if seeds else None
 
 
-def _final_success(job: Job, seed: int | None) -> float | None:
-    """The last evaluation's success rate: from the experiment's table, else the seed's metrics."""
+def _final_success(job: Job, seed: int | None) -> tuple[float | None, int | None]:
+    """The seed's success rate and, where it is the kept policy's own on fresh episodes (what the file
+    itself does: eval.final_episodes), their number; else the last evaluation's and None. From the
+    experiment's table, else the run's metrics."""
     name = f"seed_{seed}" if seed is not None else None
     for row in (job.result or {}).get("table") or []:
-        if name is not None and row.get("seed") == name and row.get("final_success") is not None:
-            return float(row["final_success"])
+        if name is None or row.get("seed") != name:
+            continue
+        if row.get("kept_success") is not None:
+            return float(row["kept_success"]), row.get("kept_episodes")
+        if row.get("final_success") is not None:
+            return float(row["final_success"]), None
+    records = read_jsonl(Path(job.run_dir) / (name or ".") / "metrics.jsonl")
+    kept = [record for record in records if record.get("type") == "final_eval"]
+    if kept:
+        return float(kept[-1]["success_rate"]), kept[-1].get("episodes")
     if name is None and (job.result or {}).get("final_success") is not None:
-        return float(job.result["final_success"])  # type: ignore[index]
-    metrics = Path(job.run_dir) / (name or ".") / "metrics.jsonl"
-    evals = [record for record in read_jsonl(metrics) if record.get("type") == "eval"]
-    return float(evals[-1]["success_rate"]) if evals else None
+        return float(job.result["final_success"]), None  # type: ignore[index]
+    evals = [record for record in records if record.get("type") == "eval"]
+    return (float(evals[-1]["success_rate"]), None) if evals else (None, None)
 
 
 def _seed_policies(job: Job, seeds: list[int]) -> list[TrainedPolicy]:
@@ -60,7 +70,7 @@ def _seed_policies(job: Job, seeds: list[int]) -> list[TrainedPolicy]:
     for seed in seeds:
         path = Path(job.run_dir) / f"seed_{seed}" / POLICY_FILE
         if path.is_file():
-            found.append(TrainedPolicy(TrainedPolicyRef(job.id, seed), path, job, seed, _final_success(job, seed)))
+            found.append(TrainedPolicy(TrainedPolicyRef(job.id, seed), path, job, seed, *_final_success(job, seed)))
     return found
 
 
@@ -128,7 +138,7 @@ def finished_policies(session: Session, limit: int = 100) -> list[tuple[TrainedP
             path = Path(job.run_dir) / POLICY_FILE
             if path.is_file():
                 found.append(
-                    (TrainedPolicy(TrainedPolicyRef(job.id), path, job, None, _final_success(job, None)), False)
+                    (TrainedPolicy(TrainedPolicyRef(job.id), path, job, None, *_final_success(job, None)), False)
                 )
             continue
         ready = _seed_policies(job, seeds)
@@ -137,7 +147,14 @@ def finished_policies(session: Session, limit: int = 100) -> list[tuple[TrainedP
         if best is not None:
             found.append(
                 (
-                    TrainedPolicy(TrainedPolicyRef(job.id, best=True), best.path, job, best.seed, best.final_success),
+                    TrainedPolicy(
+                        TrainedPolicyRef(job.id, best=True),
+                        best.path,
+                        job,
+                        best.seed,
+                        best.final_success,
+                        best.fresh_episodes,
+                    ),
                     True,
                 )
             )
@@ -148,7 +165,12 @@ def describe(policy: TrainedPolicy, best: bool) -> str:
     job = policy.job
     label = f"{job.name!r} ({job.id})" if job.name else f"training job {job.id}"
     algo = str(job.params.get("algo", "")).upper()
-    success = f"final success {policy.final_success:.0%}" if policy.final_success is not None else "not evaluated"
+    if policy.final_success is None:
+        success = "not evaluated"
+    elif policy.fresh_episodes:
+        success = f"success {policy.final_success:.0%} on {policy.fresh_episodes} fresh episodes"
+    else:
+        success = f"final success {policy.final_success:.0%}"
     if best:
         return f"the best seed ({policy.seed}) of experiment {label}, {algo}: {success}"
     if policy.seed is not None:

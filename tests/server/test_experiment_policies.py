@@ -14,6 +14,8 @@ from server.jobs.params import TrainedPolicyRef, parse_job_policy
 from tests.server.conftest import Api, auth, kill_leftover_workers, make_settings, running_service
 from tests.server.test_training_jobs import TINY
 
+KEPT_MEASURED = {**TINY["eval"], "final_episodes": 2}
+
 
 @pytest.fixture(scope="module")
 def trained(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[Api, dict[str, Any]]]:
@@ -22,7 +24,8 @@ def trained(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[Api, dic
         with running_service(settings) as api:
             response = api.client.post(
                 "/api/jobs",
-                json={"kind": "train", "params": {**TINY, "seeds": [0, 1]}, "name": "two seeds"},
+                # Each seed's kept policy measured on 2 fresh episodes at its end (eval.final_episodes).
+                json={"kind": "train", "params": {**TINY, "seeds": [0, 1], "eval": KEPT_MEASURED}, "name": "two seeds"},
                 headers=auth("operator"),
             )
             assert response.status_code == 201, response.text
@@ -54,12 +57,15 @@ def test_every_seed_and_the_best_are_listed(trained: tuple[Api, dict[str, Any]])
     listed = {p["name"]: p for p in api.client.get("/api/policies").json()}
     seeds = {f"job:{job['id']}/seed:0", f"job:{job['id']}/seed:1"}
     assert seeds | {f"job:{job['id']}/best"} <= set(listed)
-    finals = {row["seed"]: row["final_success"] for row in job["result"]["table"]}
+    # A seed's success is its kept policy's on fresh episodes (what the file does), not the last evaluation's.
+    assert all(row["kept_episodes"] == 2 for row in job["result"]["table"])
+    finals = {row["seed"]: row["kept_success"] for row in job["result"]["table"]}
     for name in seeds:
         entry = listed[name]
         assert entry["source"] == "training" and entry["job_id"] == job["id"] and entry["job_name"] == "two seeds"
         assert entry["final_success"] == finals[f"seed_{entry['seed']}"] and not entry["best"]
         assert f"seed {entry['seed']}" in entry["description"] and "two seeds" in entry["description"]
+        assert "on 2 fresh episodes" in entry["description"]
     best = listed[f"job:{job['id']}/best"]
     assert best["best"] and best["final_success"] == max(finals.values())
     assert finals[f"seed_{best['seed']}"] == max(finals.values())

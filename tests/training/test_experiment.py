@@ -68,3 +68,25 @@ def test_steps_to_90_counts_the_final_curriculum_stage_only(tmp_path):
     )
     summary = aggregate([run], tmp_path)
     assert summary["table"][0]["steps_to_90"] == 300 and summary["table"][0]["final_success"] == 0.95
+
+
+def test_the_table_says_how_each_seed_s_kept_policy_did_on_fresh_episodes(tmp_path):
+    for name, last, kept in (("seed_0", 0.5, 0.95), ("seed_1", 1.0, 0.7)):
+        run = tmp_path / name
+        run.mkdir()
+        lines = [
+            {"type": "eval", "steps": 100, "wall_s": 1.0, "success_rate": 1.0},
+            {"type": "eval", "steps": 200, "wall_s": 2.0, "success_rate": last},
+            {"type": "final_eval", "steps": 200, "wall_s": 3.0, "success_rate": kept, "episodes": 100},
+        ]
+        (run / "metrics.jsonl").write_text("".join(json.dumps(line) + "\n" for line in lines))
+    summary = aggregate([tmp_path / "seed_0", tmp_path / "seed_1"], tmp_path)
+    assert [(r["final_success"], r["kept_success"], r["kept_episodes"]) for r in summary["table"]] == [
+        (0.5, 0.95, 100),
+        (1.0, 0.7, 100),
+    ]
+    assert [p["mean"] for p in summary["curve"]] == [1.0, 0.75]  # the curve is the periodic evaluations'
+    text = (tmp_path / "summary.md").read_text()
+    assert "1/2 seeds at 90 % or more" in text
+    assert "| kept policy on fresh episodes |" in text and "| 0.95 (100 episodes) |" in text
+    assert "| --- | --- | --- | --- | --- | --- | --- |\n" in text  # seven columns

@@ -81,6 +81,32 @@ def test_short_run_produces_every_artifact(tmp_path, tiny_config):
     assert progress["state"] == "completed" and progress["steps"] == 300 and progress["stage"] == "main"
     assert yaml.safe_load((tmp_path / "config.yaml").read_text())["hyperparams"]["net_arch"] == [32, 32]
     assert (tmp_path / "policy.zip").stat().st_size < 5 * 1024 * 1024
+    assert result["kept_policy"] is None  # eval.final_episodes is 0 unless asked for
+
+
+def test_the_kept_policy_is_measured_on_fresh_episodes_when_training_ends(tmp_path, tiny_config):
+    # Stopping on the best evaluation (issue 14, item 5): the run keeps its best evaluation's policy,
+    # and says how that file does on episodes the choice never saw.
+    result = train(tiny_config(seed=3, eval={"every": 150, "episodes": 2, "final_episodes": 3}), tmp_path)
+    records = read_jsonl(tmp_path / "metrics.jsonl")
+    evals = [r for r in records if r["type"] == "eval"]
+    (final,) = [r for r in records if r["type"] == "final_eval"]
+    assert records.index(final) > records.index(evals[-1])  # after the training
+    assert final["episodes"] == 3 and final["seed"] == 50_000 and final["stage"] == "main"
+    best = max(evals, key=lambda r: (r["success_rate"], r["mean_return"]))
+    assert final["kept_steps"] == best["steps"]
+    env = make_env("scrapelab/PandaScrape-v0").env
+    again = evaluate(load_policy(tmp_path / "policy.zip").for_env(env), env, episodes=3, seed=50_000)
+    assert again.mean_return == pytest.approx(final["mean_return"], rel=1e-6)
+    assert again.success_rate == final["success_rate"]
+    assert result["kept_policy"] == {
+        "success_rate": final["success_rate"],
+        "episodes": 3,
+        "seed": 50_000,
+        "peak_force_n": final["peak_force_n"],
+        "kept_steps": best["steps"],
+    }
+    assert json.loads((tmp_path / "result.json").read_text())["kept_policy"] == result["kept_policy"]
 
 
 def test_saved_policy_reproduces_its_evaluation_and_runs_on_other_geometry(tmp_path, tiny_config):

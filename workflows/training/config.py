@@ -121,6 +121,16 @@ class CurriculumStage(_Model):
 class EvalConfig(_Model):
     every: Annotated[int, Field(ge=1, le=MAX_STEPS, description="Evaluate every this many environment steps.")] = 2_000
     episodes: Annotated[int, Field(ge=1, le=1_000, description="Episodes per evaluation.")] = 20
+    final_episodes: Annotated[
+        int,
+        Field(
+            ge=0,
+            le=1_000,
+            description="When training ends, evaluate the policy it keeps (policy.zip, the best evaluation's) on "
+            "this many fresh episodes: their seeds start at 50,000, never those of the evaluations that chose it, "
+            "so the figure is not flattered by the choice. 0: none.",
+        ),
+    ] = 0
 
 
 class TrainConfig(_Model):

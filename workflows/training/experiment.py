@@ -132,10 +132,15 @@ def aggregate(seed_dirs: list[Path], run_dir: Path, title: str = "") -> dict[str
     evaluations of the final stage only.
     """
     per_seed = {}
+    kept: dict[str, dict[str, Any]] = {}
     for seed_dir in seed_dirs:
-        evals = [r for r in read_jsonl(seed_dir / "metrics.jsonl") if r.get("type") == "eval"]
+        records = read_jsonl(seed_dir / "metrics.jsonl")
+        evals = [r for r in records if r.get("type") == "eval"]
         if evals:
             per_seed[seed_dir.name] = evals
+        finals = [r for r in records if r.get("type") == "final_eval"]
+        if finals:
+            kept[seed_dir.name] = finals[-1]
     if not per_seed:
         return {"title": title, "seeds": 0, "curve": [], "table": []}
     curve = mean_curve(per_seed)
@@ -153,6 +158,9 @@ def aggregate(seed_dirs: list[Path], run_dir: Path, title: str = "") -> dict[str
                 "steps_to_90": hit["steps"] if hit else None,
                 "wall_s_to_90": hit["wall_s"] if hit else None,
                 "steps": evals[-1]["steps"],
+                # The kept policy (the best evaluation's) on fresh episodes, where the run measured it.
+                "kept_success": kept[name]["success_rate"] if name in kept else None,
+                "kept_episodes": kept[name]["episodes"] if name in kept else None,
             }
         )
     summary = {"title": title, "seeds": len(per_seed), "curve": curve, "table": table}
@@ -183,19 +191,32 @@ def summary_markdown(summary: dict[str, Any]) -> str:
     mean = float(np.mean(finals)) if finals else float("nan")
     se = float(np.std(finals, ddof=1) / math.sqrt(len(finals))) if len(finals) > 1 else 0.0
     reached = [row for row in summary["table"] if row["steps_to_90"] is not None]
+    kept = [row for row in summary["table"] if row.get("kept_success") is not None]
+    header = "| seed | final success | best success | steps to 90 % | wall-clock to 90 % | steps |"
+    if kept:
+        header += " kept policy on fresh episodes |"
     lines = [
         f"### {summary['title']}",
         "",
         f"Final success {mean:.2f} ± {se:.2f} (mean ± standard error, {len(finals)} seeds); "
         f"{len(reached)}/{len(finals)} seeds reached 90 %.",
         "",
-        "| seed | final success | best success | steps to 90 % | wall-clock to 90 % | steps |",
-        "| --- | --- | --- | --- | --- | --- |",
+        header,
+        "|" + " --- |" * header.count(" |"),
     ]
+    if kept:
+        lines[3:3] = [
+            "",
+            f"The policy each seed keeps (its best evaluation's) on fresh episodes: "
+            f"{sum(row['kept_success'] >= TARGET_SUCCESS for row in kept)}/{len(kept)} seeds at 90 % or more.",
+        ]
     for row in summary["table"]:
         steps = row["steps_to_90"] if row["steps_to_90"] is not None else "not reached"
         wall = f"{row['wall_s_to_90']:.0f} s" if row["wall_s_to_90"] is not None else "not reached"
         cells = [row["seed"], f"{row['final_success']:.2f}", f"{row['best_success']:.2f}", steps, wall, row["steps"]]
+        if kept:
+            found = row.get("kept_success")
+            cells.append("—" if found is None else f"{found:.2f} ({row['kept_episodes']} episodes)")
         lines.append("| " + " | ".join(str(cell) for cell in cells) + " |")
     return "\n".join(lines) + "\n"
 

@@ -32,10 +32,15 @@ from workflows.training.artifacts import save_model_atomically
 from workflows.training.config import Algo, CurriculumStage, TrainConfig
 from workflows.training.envs import GoalScaling, make_env
 from workflows.training.evaluation import EpisodeObserver, ObserveEvaluation, evaluate
-from workflows.training.policy import export_policy
+from workflows.training.policy import export_policy, load_policy
 from workflows.training.supervision import Reporter, StopFlag, SupervisionCallback
 
 logger = logging.getLogger(__name__)
+
+# The first seed of the kept policy's final evaluation: far from the periodic evaluations' (10,000 on),
+# as `scrapelab evaluate --seed 50000` in docs/results.md.
+FINAL_EVAL_SEED = 50_000
+KEPT_POLICY_FIELDS = ("success_rate", "episodes", "seed", "peak_force_n", "kept_steps")
 
 ALGORITHMS: dict[Algo, type[TQC] | type[SAC]] = {Algo.tqc: TQC, Algo.sac: SAC}
 ACTIVATIONS = {"relu": torch.nn.ReLU, "tanh": torch.nn.Tanh, "elu": torch.nn.ELU}
@@ -188,6 +193,29 @@ class TrainingRun:
             export_policy(model, self.config, self.run_dir / "policy.zip")
         return record
 
+    def evaluate_kept_policy(self, model: BaseAlgorithm) -> dict[str, Any] | None:
+        """The kept policy (``policy.zip``, the best evaluation's) on ``eval.final_episodes`` fresh
+        episodes of the final stage's task: what the run delivers, measured apart from the periodic
+        evaluations that chose it (their best of many is flattered by the choice)."""
+        episodes = self.config.eval.final_episodes
+        path = self.run_dir / "policy.zip"
+        if not episodes or not path.exists():
+            return None
+        policy = load_policy(path, device=self.config.device)
+        env = self.eval_env.env  # the deployed policy scales observations itself
+        result = evaluate(policy.for_env(env), env, episodes, seed=FINAL_EVAL_SEED)
+        record = {
+            "type": "final_eval",
+            "steps": int(model.num_timesteps),
+            "kept_steps": int(policy.manifest.get("steps") or 0),
+            "wall_s": round(time.monotonic() - self._started, 2),
+            "stage": self.current_stage.name,
+            "seed": FINAL_EVAL_SEED,
+            **result.as_dict(),
+        }
+        append_jsonl(self.metrics_path, record)
+        return record
+
     def run(self) -> dict[str, Any]:
         config = self.config
         atomic_write_text(self.run_dir / "config.yaml", yaml.safe_dump(json.loads(config.model_dump_json())))
@@ -265,6 +293,7 @@ class TrainingRun:
         supervision.checkpoint()
         if end_reason == "completed" and not (self.run_dir / "policy.zip").exists():
             self.evaluate_now(model)
+        kept = self.evaluate_kept_policy(model) if end_reason == "completed" else None
         result = {
             "end": end_reason,
             "stop_reason": self.stop.reason or None,
@@ -272,6 +301,7 @@ class TrainingRun:
             "wall_s": round(time.monotonic() - self._started, 2),
             "best_success": self.best_success,
             "final_stage": self.current_stage.name,
+            "kept_policy": None if kept is None else {key: kept[key] for key in KEPT_POLICY_FIELDS},
         }
         atomic_write_json(self.run_dir / "result.json", result)
         supervision.beat(state=end_reason)
