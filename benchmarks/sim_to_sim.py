@@ -46,9 +46,17 @@ def main() -> None:
     parser.add_argument("--only-regions", type=int, nargs="*", help="scrape only these regions (of --regions)")
     parser.add_argument("--policy", default="default")
     parser.add_argument("--skip-pybullet", action="store_true", help="only the Franka run")
+    parser.add_argument("--blade-stiffness", type=float, help="scraper.blade_stiffness, N/m (force_v1: 700)")
+    parser.add_argument(
+        "--no-press-cap", action="store_true", help="press_force_n: null (the policy alone keeps the force)"
+    )
     args = parser.parse_args()
     torch.set_num_threads(1)
     common: dict[str, Any] = {"policy": args.policy, "regions": args.regions, "passes": args.passes}
+    if args.blade_stiffness is not None:  # pybullet's flexible blade; the rig's MuJoCo glass contact is its own
+        common["scraper"] = {"blade_stiffness": args.blade_stiffness}
+    if args.no_press_cap:
+        common["press_force_n"] = None
     if args.only_regions:
         common["only_regions"] = args.only_regions
     report: dict[str, Any] = {
