@@ -182,6 +182,9 @@ def test_a_run_streams_live_to_a_grpc_server_and_to_its_file_at_once(tmp_path):
         )
         summary = run_scrape(params, telemetry=recorder.sink)
         recorder.close()
+        # close() does not wait for the live stream (a server that went away must not hold up the
+        # run); a viewer stays up, this server is stopped next, so wait until the stream has sent all.
+        assert recorder.wait_for_live(timeout_s=30), "the gRPC stream was still sending after 30 s"
     finally:
         server.send_signal(signal.SIGINT)
         server.wait(timeout=30)

@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import logging
 import threading
+import time
 import uuid
 from collections import deque
 from pathlib import Path
@@ -118,6 +119,7 @@ class RerunRecorder(BackgroundConsumer):
         self._step = 0
         self._control_period = 0.04  # s per step until frames tell (sim_time / step)
         self._streams: list[rr.RecordingStream] = []
+        self._live_threads: list[threading.Thread] = []  # the gRPC stream's connect and close
         self._file_stream: rr.RecordingStream | None = None
         self._joints: list[Any] = []
         self._fingers_logged = False
@@ -137,9 +139,7 @@ class RerunRecorder(BackgroundConsumer):
             # logged meanwhile waits in the stream's buffer.
             stream = self._new_stream()
             sink = rr.GrpcSink(self.grpc_url)
-            threading.Thread(
-                target=stream.set_sinks, args=(sink,), kwargs={"default_blueprint": blueprint}, daemon=True
-            ).start()
+            self._live_thread(stream.set_sinks, sink, default_blueprint=blueprint)
         tree = rr.urdf.UrdfTree.from_file_path(self.scene.urdf, entity_path_prefix="world")
         by_name = {joint.name: joint for joint in tree.joints()}
         self._joints = [by_name[name] for name in ARM_JOINT_NAMES]
@@ -335,8 +335,29 @@ class RerunRecorder(BackgroundConsumer):
                 stream.flush(timeout_sec=5.0)
                 stream.disconnect()
             else:
-                threading.Thread(target=stream.disconnect, name="rerun-grpc-close", daemon=True).start()
+                self._live_thread(stream.disconnect)
         logger.info("rerun recording %s: %d frames, %d dropped", self.path, self.frames_written, self.dropped_total)
+
+    def _live_thread(self, target: Any, *args: Any, **kwargs: Any) -> None:
+        # After the connect, in order: a close that starts before the connect ended waits for it.
+        before = list(self._live_threads)
+
+        def run() -> None:
+            for thread in before:
+                thread.join()
+            target(*args, **kwargs)
+
+        thread = threading.Thread(target=run, name="rerun-grpc", daemon=True)
+        self._live_threads.append(thread)
+        thread.start()
+
+    def wait_for_live(self, timeout_s: float) -> bool:
+        """After :meth:`close`: wait until the live (gRPC) stream has sent what it held and closed,
+        at most ``timeout_s``; False if it is still sending (a slow or absent server)."""
+        deadline = time.monotonic() + timeout_s
+        for thread in self._live_threads:
+            thread.join(max(deadline - time.monotonic(), 0.0))
+        return not any(thread.is_alive() for thread in self._live_threads)
 
 
 def _indexes(steps: np.ndarray, sim_time: np.ndarray) -> list[rr.TimeColumn]:
