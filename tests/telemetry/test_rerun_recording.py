@@ -1,8 +1,12 @@
 """The Rerun recording of a run: what it holds, read back with the installed rerun; killed and live."""
 
+import contextlib
 import math
+import re
 import signal
 import subprocess
+import time
+from collections import Counter
 
 import gymnasium as gym
 import pytest
@@ -160,10 +164,9 @@ def test_the_recording_of_a_killed_run_still_opens(tmp_path):
     assert paths.FORCE in printed.stdout
 
 
-@pytest.mark.filterwarnings("ignore:RRD file has no footer")  # `rerun --save` writes a plain stream
-def test_a_run_streams_live_to_a_grpc_server_and_to_its_file_at_once(tmp_path):
-    port = free_port()
-    received = tmp_path / "received.rrd"
+def start_grpc_server(tmp_path, received, port: int = 0) -> tuple[subprocess.Popen, int]:
+    """A Rerun gRPC server saving what it receives to ``received``; port 0: one it picks itself
+    (a port chosen here could be taken by another process before the server binds it)."""
     server = subprocess.Popen(
         [RERUN_BINARY, "--serve-grpc", "--port", str(port), "--save", received],
         env=rerun_env(tmp_path),
@@ -171,11 +174,41 @@ def test_a_run_streams_live_to_a_grpc_server_and_to_its_file_at_once(tmp_path):
         stderr=subprocess.PIPE,
         text=True,
     )
-    try:
-        assert server.stderr is not None
-        for line in server.stderr:  # until it listens
-            if "Listening for gRPC connections" in line:
+    assert server.stderr is not None
+    seen = []
+    for line in server.stderr:  # until it listens
+        seen.append(line)
+        if found := re.search(r"Listening for gRPC connections on [^ ]*:(\d+)", line):
+            return server, int(found[1])
+    server.wait(timeout=30)
+    raise AssertionError(f"the Rerun server exited ({server.returncode}) without listening: {''.join(seen)[-2000:]}")
+
+
+def stop_grpc_server(server: subprocess.Popen) -> None:
+    server.send_signal(signal.SIGINT)
+    server.wait(timeout=30)
+
+
+def received_rows(received, steps: int, timeout_s: float = 30.0) -> Counter:
+    """The server's saved rows once the force and the last joint have a row for each of ``steps``
+    (what it has received it writes a moment later; a server stopped at once loses that), or what
+    it holds after ``timeout_s``."""
+    deadline = time.monotonic() + timeout_s
+    rows: Counter = Counter()
+    while time.monotonic() < deadline:
+        with contextlib.suppress(Exception):  # not created yet, or its last message half written
+            rows = temporal_rows(received)
+            if min(rows[paths.FORCE], rows[f"{paths.JOINTS}/panda_joint7"]) >= steps:
                 break
+        time.sleep(0.2)
+    return rows
+
+
+@pytest.mark.filterwarnings("ignore:RRD file has no footer")  # `rerun --save` writes a plain stream
+def test_a_run_streams_live_to_a_grpc_server_and_to_its_file_at_once(tmp_path):
+    received = tmp_path / "received.rrd"
+    server, port = start_grpc_server(tmp_path, received)
+    try:
         params = tiny_params()
         recorder = RerunRecorder(
             tmp_path / "file.rrd", scene=ScrapeScene.for_run(params), grpc_url=f"rerun+http://127.0.0.1:{port}/proxy"
@@ -185,20 +218,53 @@ def test_a_run_streams_live_to_a_grpc_server_and_to_its_file_at_once(tmp_path):
         # close() does not wait for the live stream (a server that went away must not hold up the
         # run); a viewer stays up, this server is stopped next, so wait until the stream has sent all.
         assert recorder.wait_for_live(timeout_s=30), "the gRPC stream was still sending after 30 s"
+        assert recorder.live_state == "sent"
+        streamed = received_rows(received, summary["control_steps"])
     finally:
-        server.send_signal(signal.SIGINT)
-        server.wait(timeout=30)
-    streamed, filed = temporal_rows(received), temporal_rows(tmp_path / "file.rrd")
+        stop_grpc_server(server)
+    filed = temporal_rows(tmp_path / "file.rrd")
     assert streamed[paths.FORCE] == filed[paths.FORCE] == summary["control_steps"]
     assert streamed[f"{paths.JOINTS}/panda_joint7"] == summary["control_steps"]
+
+
+@pytest.mark.filterwarnings("ignore:RRD file has no footer")
+def test_a_viewer_that_comes_up_after_the_run_has_ended_still_gets_all_of_it(tmp_path):
+    """The service's viewer may still be starting (or restarting) when a run begins: what the run
+    logged meanwhile waits for it, its static scene included, for up to ``live_connect_s``."""
+    port = free_port()
+    params = tiny_params()
+    recorder = RerunRecorder(
+        tmp_path / "file.rrd",
+        scene=ScrapeScene.for_run(params),
+        grpc_url=f"rerun+http://127.0.0.1:{port}/proxy",
+        live_connect_s=60,
+    )
+    summary = run_scrape(params, telemetry=recorder.sink)
+    recorder.close()
+    assert recorder.live_state == "connecting"
+    received = tmp_path / "received.rrd"
+    server, _ = start_grpc_server(tmp_path, received, port=port)
+    try:
+        assert recorder.wait_for_live(timeout_s=30), "the gRPC stream was still sending after 30 s"
+        assert recorder.live_state == "sent"
+        streamed = received_rows(received, summary["control_steps"])
+    finally:
+        stop_grpc_server(server)
+    assert streamed[paths.FORCE] == summary["control_steps"]
+    assert f"{paths.ROBOT}/visual_geometries/panda_link1/visual_0" in static_entities(received)
 
 
 def test_a_missing_grpc_server_holds_up_neither_the_run_nor_the_file(tmp_path):
     params = tiny_params()
     recorder = RerunRecorder(
-        tmp_path / "file.rrd", scene=ScrapeScene.for_run(params), grpc_url=f"rerun+http://127.0.0.1:{free_port()}/proxy"
+        tmp_path / "file.rrd",
+        scene=ScrapeScene.for_run(params),
+        grpc_url=f"rerun+http://127.0.0.1:{free_port()}/proxy",
+        live_connect_s=2,
     )
     summary = run_scrape(params, telemetry=recorder.sink)
     assert summary["state"] == "succeeded"
     recorder.close()
     assert temporal_rows(tmp_path / "file.rrd")[paths.FORCE] == summary["control_steps"]
+    assert recorder.wait_for_live(timeout_s=30), "the live stream was still waiting for its server after 30 s"
+    assert recorder.live_state == "gave up"  # and what it held for the server is let go

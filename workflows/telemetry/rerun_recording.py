@@ -4,6 +4,13 @@ The recording goes to an ``.rrd`` file and, at the same time, optionally to a Re
 service's, e.g. ``rerun+http://127.0.0.1:9876/proxy``). File and stream are two recording streams
 with the same recording id: a missing or slow server never holds up the file.
 
+The live stream is handed to Rerun's gRPC sink only once the server accepts a connection; until
+then what the run logs waits in the stream's own buffer (it is forwarded, the static scene first,
+when the sink is set), for up to ``live_connect_s``, after which the live stream is given up.
+Rerun's sink would wait for the server itself, but it loses the stream when a server comes late
+(rerun-sdk 0.41: the 5 s flush that setting a sink does times out, and its stale flush ends the
+stream once connected) and blocks the logging thread once its queue of 100 messages is full.
+
 What it holds (entity paths in :mod:`workflows.telemetry.rerun_layout`): the robot as its URDF with
 a transform per moving joint and control step, the tool centre point with a trail, the force as an
 arrow, the vial with its powder map as vertex colours, the zone the goals are drawn from; ``Fx``,
@@ -24,15 +31,18 @@ Killed at any moment, the file is readable up to the last flush (every ``flush_e
 from __future__ import annotations
 
 import logging
+import socket
 import threading
 import time
 import uuid
 from collections import deque
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
+from urllib.parse import urlsplit
 
 import numpy as np
 import rerun as rr
+import rerun.blueprint as rrb
 
 from workflows.messages import (
     EventMessage,
@@ -69,6 +79,8 @@ _LEVEL = {
 }
 _FORCE_COLOURS = [(230, 80, 80), (80, 180, 80), (70, 120, 230), (40, 40, 40), (200, 0, 0)]
 _WARN_STATES = frozenset({"needs_attention", "aborted"})
+RERUN_GRPC_PORT = 9876  # a gRPC URL's port when it names none
+LiveState = Literal["off", "connecting", "connected", "sent", "gave up", "failed"]
 _ERROR_STATES = frozenset({"failed"})
 
 
@@ -83,7 +95,9 @@ class RerunRecorder(BackgroundConsumer):
     ``batch_interval_s``: frames are written at most this often, so a live viewer lags by about
     that much (plus Rerun's own 0.2 s batching); larger batches cost the run less (about 30-60 us
     of the interpreter per frame at 0.5 s, measured on this machine). ``flush_every_s``: how much a
-    killed run can lose at most, besides what was still queued.
+    killed run can lose at most, besides what was still queued. ``live_connect_s``: how long the
+    live stream waits for its server to accept a connection (what is logged meanwhile is kept in
+    memory and sent when it does); :attr:`live_state` says where it is.
     """
 
     def __init__(
@@ -98,6 +112,7 @@ class RerunRecorder(BackgroundConsumer):
         flush_every_s: float = 1.0,
         batch_interval_s: float = 0.5,
         max_queue: int = 10_000,
+        live_connect_s: float = 60.0,
         start: bool = True,
     ) -> None:
         if path is None and grpc_url is None:
@@ -120,6 +135,8 @@ class RerunRecorder(BackgroundConsumer):
         self._control_period = 0.04  # s per step until frames tell (sim_time / step)
         self._streams: list[rr.RecordingStream] = []
         self._live_threads: list[threading.Thread] = []  # the gRPC stream's connect and close
+        self._live_connect_s = live_connect_s
+        self.live_state: LiveState = "off" if grpc_url is None else "connecting"
         self._file_stream: rr.RecordingStream | None = None
         self._joints: list[Any] = []
         self._fingers_logged = False
@@ -135,11 +152,8 @@ class RerunRecorder(BackgroundConsumer):
             self._file_stream = self._new_stream()
             self._file_stream.set_sinks(rr.FileSink(self.path), default_blueprint=blueprint)
         if self.grpc_url is not None:
-            # Connecting waits up to 5 s for an absent server: on a thread of its own, while what is
-            # logged meanwhile waits in the stream's buffer.
-            stream = self._new_stream()
-            sink = rr.GrpcSink(self.grpc_url)
-            self._live_thread(stream.set_sinks, sink, default_blueprint=blueprint)
+            # On a thread of its own, while what is logged meanwhile waits in the stream's buffer.
+            self._live_thread(self._connect_live, self._new_stream(), self.grpc_url, blueprint)
         tree = rr.urdf.UrdfTree.from_file_path(self.scene.urdf, entity_path_prefix="world")
         by_name = {joint.name: joint for joint in tree.joints()}
         self._joints = [by_name[name] for name in ARM_JOINT_NAMES]
@@ -335,8 +349,48 @@ class RerunRecorder(BackgroundConsumer):
                 stream.flush(timeout_sec=5.0)
                 stream.disconnect()
             else:
-                self._live_thread(stream.disconnect)
+                self._live_thread(self._close_live, stream)
         logger.info("rerun recording %s: %d frames, %d dropped", self.path, self.frames_written, self.dropped_total)
+
+    def _connect_live(self, stream: rr.RecordingStream, url: str, blueprint: rrb.Blueprint) -> None:
+        address = urlsplit(url)
+        host, port = address.hostname or "127.0.0.1", address.port or RERUN_GRPC_PORT
+        deadline = time.monotonic() + self._live_connect_s
+        while True:
+            try:
+                with socket.create_connection((host, port), timeout=1.0):
+                    break
+            except OSError as err:
+                if time.monotonic() >= deadline:
+                    self._drop_live(stream)
+                    self.live_state = "gave up"
+                    logger.warning(
+                        "rerun live stream: %s did not accept a connection within %.0f s (%s); "
+                        "only the file records this run",
+                        url,
+                        self._live_connect_s,
+                        err,
+                    )
+                    return
+                time.sleep(0.2)
+        stream.set_sinks(rr.GrpcSink(url), default_blueprint=blueprint)  # what waited goes first
+        self.live_state = "connected"
+
+    def _close_live(self, stream: rr.RecordingStream) -> None:
+        if self.live_state != "connected":
+            return
+        try:
+            stream.flush(timeout_sec=60.0)
+        except Exception as err:  # a server that went away mid-run: the file has it all
+            self.live_state = "failed"
+            logger.warning("rerun live stream to %s: not all sent (%s)", self.grpc_url, err)
+        else:
+            self.live_state = "sent"
+        stream.disconnect()
+
+    def _drop_live(self, stream: rr.RecordingStream) -> None:
+        # A new list, not a removal: the worker thread may be looping over the old one right now.
+        self._streams = [kept for kept in self._streams if kept is not stream]
 
     def _live_thread(self, target: Any, *args: Any, **kwargs: Any) -> None:
         # After the connect, in order: a close that starts before the connect ended waits for it.
@@ -352,8 +406,8 @@ class RerunRecorder(BackgroundConsumer):
         thread.start()
 
     def wait_for_live(self, timeout_s: float) -> bool:
-        """After :meth:`close`: wait until the live (gRPC) stream has sent what it held and closed,
-        at most ``timeout_s``; False if it is still sending (a slow or absent server)."""
+        """After :meth:`close`: wait until the live (gRPC) stream has sent what it held and closed
+        (or was given up), at most ``timeout_s``; False if it is still connecting or sending."""
         deadline = time.monotonic() + timeout_s
         for thread in self._live_threads:
             thread.join(max(deadline - time.monotonic(), 0.0))

@@ -68,6 +68,7 @@ _CHILD = "import sys; from workflows.telemetry.subprocess_host import host; host
 _PACKAGE_ROOT = str(Path(__file__).resolve().parents[2])  # where ``workflows`` can be imported from
 
 RECORDER = "workflows.telemetry.rerun_recording:RerunRecorder"
+LIVE_DRAIN_S = 10.0  # at most this long, after its close, for a recorder's live stream to send the rest
 VIEW = "workflows.telemetry.viser_view:ViserView"
 
 Factory = Callable[..., BackgroundConsumer] | str
@@ -159,6 +160,11 @@ def host(data_fd: int, reply_fd: int) -> None:
             logger.warning("telemetry host: the run's process went away; closing %s", type(consumer).__name__)
         finally:
             consumer.close()
+            # A recorder's live stream sends its last part on a thread of its own: let it finish
+            # before this process exits (bounded, so a hung viewer never holds up the run's end).
+            wait_for_live = getattr(consumer, "wait_for_live", None)
+            if wait_for_live is not None:
+                wait_for_live(LIVE_DRAIN_S)
             with contextlib.suppress(BrokenPipeError, OSError):  # nobody left to tell
                 reply.write(_frame({"info": _describe(consumer)}))
 
