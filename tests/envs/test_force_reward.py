@@ -119,3 +119,46 @@ def test_the_force_reward_without_the_force_in_info_says_what_to_do(make_env):
 def test_bad_force_band_parameters_are_refused(reward, words):
     with pytest.raises(ValidationError, match=words):
         TaskSpec.model_validate({"reward": reward})
+
+
+def lower_beside_the_vial(env, steps: int = 12):
+    """Start 19 mm off the axis beyond the goals' wall, over the rim, and go straight down: the tip
+    passes the rim outside the glass (the path Experiment II's seed 1 keeps, docs/results.md (b))."""
+    env.reset(seed=0)
+    return [env.step(np.array([0.0, 0.0, -1.0], dtype=np.float32)) for _ in range(steps)]
+
+
+BESIDE = {"start": {"low": (0.0, 0.019, 0.07), "high": (0.0, 0.019, 0.07)}}
+
+
+def test_the_papers_reward_never_penalises_a_blade_beside_the_vial(make_env):
+    trace = lower_beside_the_vial(make_env("scrapelab/PandaInsertScrape-v0", **BESIDE))
+    below = [info for *_, info in trace if info["outside_below_rim"]]
+    assert below and not any(info["inside"] for *_, info in trace)
+    assert all(info["r_contact"] == 0.0 for *_, info in trace)
+
+
+def test_the_outside_penalty_makes_the_path_beside_the_vial_pay_below_the_rim(make_env):
+    env = make_env("scrapelab/PandaInsertScrape-v0", reward={"outside_penalty": True}, **BESIDE)
+    trace = lower_beside_the_vial(env)
+    rim = env.unwrapped.spec_.vial.height
+    for obs, _, _, _, info in trace:
+        assert info["r_contact"] == (-1.0 if info["outside_below_rim"] else 0.0)
+        tip_z = env.unwrapped.task.to_vial_frame(obs["achieved_goal"])[2]
+        assert info["outside_below_rim"] == (tip_z < rim)  # the tip 19 mm off the axis: outside all along
+    assert any(info["outside_below_rim"] for *_, info in trace) and not all(
+        info["outside_below_rim"] for *_, info in trace
+    )
+    # As HER-correct as the paper's terms: the penalty is in the step's info.
+    achieved = np.stack([t[0]["achieved_goal"] for t in trace])
+    desired = np.stack([t[0]["desired_goal"] for t in trace])
+    infos = np.array([dict(t[4]) for t in trace])
+    env.reset(seed=3)
+    np.testing.assert_allclose(env.unwrapped.compute_reward(achieved, desired, infos), [t[1] for t in trace], atol=1e-5)
+
+
+def test_the_outside_penalty_leaves_a_scrape_inside_the_vial_as_the_paper_rewards_it(make_env):
+    paper = press_and_descend(make_env())
+    penalised = press_and_descend(make_env(reward={"outside_penalty": True}))
+    assert not any(t[2]["outside_below_rim"] for t in paper)
+    np.testing.assert_allclose([t[1] for t in penalised], PAPER_REWARDS, atol=1e-4)

@@ -171,12 +171,20 @@ class RewardSpec(_Spec):
 
     ``variant="force_band"`` adds :class:`ForceBandSpec`'s term, ``R + R_force``; the default
     ``"paper"`` is the paper's reward, unchanged (``force_band`` is then ignored).
+
+    ``outside_penalty``: ``R_contact`` also while the tip is below the rim outside the glass. The
+    paper's ``R_contact`` is due inside the vial only, so a blade lowered beside the vial, on the
+    glass's outer face 8 mm from the goal, never pays it and is a local optimum that a seed can keep
+    (Experiment II's seed 1, docs/results.md (b)). Off by default: the paper's reward.
     """
 
     variant: Annotated[
         RewardVariant, Field(description="'paper' (the reproduction) or 'force_band' (adds R_force).")
     ] = RewardVariant.paper
     w0: Annotated[float, Field(ge=0.0, le=100.0, description="Weight of the contact penalty.")] = 1.0
+    outside_penalty: Annotated[
+        bool, Field(description="Also the contact penalty while the tip is below the rim outside the glass.")
+    ] = False
     w1: Annotated[float, Field(ge=0.0, le=100.0, description="Weight of the vial-moved penalty.")] = 1.0
     vial_moved_threshold: Annotated[float, Field(gt=0.0, le=0.5, description="m")] = 0.02
     distance_threshold: Annotated[float, Field(gt=0.0, le=0.05, description="Goal tolerance, m.")] = 0.004

@@ -73,6 +73,7 @@ class StepReport:
     wall_contact: bool
     wall_force: float
     inside: bool
+    outside_below_rim: bool  # the tip beside the vial, lower than its rim (outside the glass)
     vial_displacement: float
     vial_tilt: float
     powder_removed: float
@@ -152,7 +153,8 @@ class Scrape(Task):
     ``R_goal = -||goal - achieved||`` (in ``reward.distance_unit``, centimetres by default),
     ``R_contact = -1`` while the TCP is inside the vial and the blade does not touch the wall,
     ``R_vial = -0.1`` once the vial has moved more than 2 cm. ``reward.variant="force_band"`` adds
-    ``R_force`` (:func:`force_band_term`), from the true contact force in ``info["force"]``.
+    ``R_force`` (:func:`force_band_term`), from the true contact force in ``info["force"]``;
+    ``reward.outside_penalty`` makes ``R_contact`` due below the rim outside the glass too.
 
     With ``spec.randomisation.vial`` on, each episode has a vial of its own (:attr:`vial`), rebuilt
     at reset where its shape, mass or rack differ: the goal, the inside test and the contacts follow
@@ -178,7 +180,7 @@ class Scrape(Task):
         self._vial_home = np.zeros(3)
         self._prev_tip = np.zeros(3)
         self._blade_half_angle = math.asin(min(1.0, spec.scraper.blade_width / 2 / spec.vial.inner_radius))
-        self.last_report = StepReport(False, 0.0, False, 0.0, 0.0, 0.0)
+        self.last_report = StepReport(False, 0.0, False, False, 0.0, 0.0, 0.0)
         self.np_random = np.random.default_rng()
 
     @property
@@ -212,7 +214,7 @@ class Scrape(Task):
         offset[2] += self.vial.height - self.spec.vial.height  # start regions move with the rim
         self.start_position = self.vial_floor_centre() + offset
         self.goal = self._sample_goal()
-        self.last_report = StepReport(False, 0.0, False, 0.0, 0.0, 0.0)
+        self.last_report = StepReport(False, 0.0, False, False, 0.0, 0.0, 0.0)
 
     def _randomise_vial(self, redraw: bool = True) -> None:
         """Draw this episode's vial from ``spec.randomisation.vial`` (nothing is drawn for what is off);
@@ -302,7 +304,8 @@ class Scrape(Task):
         prev_z = pybullet.multiplyTransforms(inv_pos, inv_orn, self._prev_tip.tolist(), _IDENTITY)[0][2] + com_offset
         tip_z = local_tip[2] + com_offset
         vial = self.vial
-        inside = math.hypot(local_tip[0], local_tip[1]) < vial.inner_radius and 0.0 <= tip_z <= vial.height
+        radial = math.hypot(local_tip[0], local_tip[1])
+        inside = radial < vial.inner_radius and 0.0 <= tip_z <= vial.height
         removed = 0.0
         if scrape and wall_force >= self.spec.powder.contact_threshold:
             angle = math.atan2(local_tip[1], local_tip[0])
@@ -313,6 +316,7 @@ class Scrape(Task):
             wall_contact=wall_force > 0.0,
             wall_force=wall_force,
             inside=inside,
+            outside_below_rim=radial >= vial.inner_radius and tip_z < vial.height,
             vial_displacement=math.dist(pos, self._vial_home),
             vial_tilt=math.acos(max(-1.0, min(1.0, axis_z))),
             powder_removed=removed,
@@ -322,12 +326,16 @@ class Scrape(Task):
     def step_info(self) -> dict[str, Any]:
         """The goal-independent reward terms and the step's facts, for ``info`` (and HER's copy of it)."""
         report = self.last_report
+        penalised = (report.inside and not report.wall_contact) or (
+            self.spec.reward.outside_penalty and report.outside_below_rim
+        )
         return {
-            "r_contact": R_CONTACT if (report.inside and not report.wall_contact) else 0.0,
+            "r_contact": R_CONTACT if penalised else 0.0,
             "r_vial": R_VIAL if report.vial_displacement > self.spec.reward.vial_moved_threshold else 0.0,
             "wall_contact": report.wall_contact,
             "wall_force": report.wall_force,
             "inside": report.inside,
+            "outside_below_rim": report.outside_below_rim,
             "vial_displacement": report.vial_displacement,
             "vial_tilt": report.vial_tilt,
             "powder_removed": report.powder_removed,
