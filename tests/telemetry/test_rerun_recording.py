@@ -204,17 +204,26 @@ def received_rows(received, steps: int, timeout_s: float = 30.0) -> Counter:
     return rows
 
 
+def record_a_live_run(tmp_path, port: int, **options) -> tuple[RerunRecorder, dict]:
+    """A tiny run recorded to ``file.rrd`` and streamed to a gRPC server on ``port``; closed."""
+    params = tiny_params()
+    recorder = RerunRecorder(
+        tmp_path / "file.rrd",
+        scene=ScrapeScene.for_run(params),
+        grpc_url=f"rerun+http://127.0.0.1:{port}/proxy",
+        **options,
+    )
+    summary = run_scrape(params, telemetry=recorder.sink)
+    recorder.close()
+    return recorder, summary
+
+
 @pytest.mark.filterwarnings("ignore:RRD file has no footer")  # `rerun --save` writes a plain stream
 def test_a_run_streams_live_to_a_grpc_server_and_to_its_file_at_once(tmp_path):
     received = tmp_path / "received.rrd"
     server, port = start_grpc_server(tmp_path, received)
     try:
-        params = tiny_params()
-        recorder = RerunRecorder(
-            tmp_path / "file.rrd", scene=ScrapeScene.for_run(params), grpc_url=f"rerun+http://127.0.0.1:{port}/proxy"
-        )
-        summary = run_scrape(params, telemetry=recorder.sink)
-        recorder.close()
+        recorder, summary = record_a_live_run(tmp_path, port)
         # close() does not wait for the live stream (a server that went away must not hold up the
         # run); a viewer stays up, this server is stopped next, so wait until the stream has sent all.
         assert recorder.wait_for_live(timeout_s=30), "the gRPC stream was still sending after 30 s"
@@ -232,15 +241,7 @@ def test_a_viewer_that_comes_up_after_the_run_has_ended_still_gets_all_of_it(tmp
     """The service's viewer may still be starting (or restarting) when a run begins: what the run
     logged meanwhile waits for it, its static scene included, for up to ``live_connect_s``."""
     port = free_port()
-    params = tiny_params()
-    recorder = RerunRecorder(
-        tmp_path / "file.rrd",
-        scene=ScrapeScene.for_run(params),
-        grpc_url=f"rerun+http://127.0.0.1:{port}/proxy",
-        live_connect_s=60,
-    )
-    summary = run_scrape(params, telemetry=recorder.sink)
-    recorder.close()
+    recorder, summary = record_a_live_run(tmp_path, port, live_connect_s=60)
     assert recorder.live_state == "connecting"
     received = tmp_path / "received.rrd"
     server, _ = start_grpc_server(tmp_path, received, port=port)
@@ -255,16 +256,8 @@ def test_a_viewer_that_comes_up_after_the_run_has_ended_still_gets_all_of_it(tmp
 
 
 def test_a_missing_grpc_server_holds_up_neither_the_run_nor_the_file(tmp_path):
-    params = tiny_params()
-    recorder = RerunRecorder(
-        tmp_path / "file.rrd",
-        scene=ScrapeScene.for_run(params),
-        grpc_url=f"rerun+http://127.0.0.1:{free_port()}/proxy",
-        live_connect_s=2,
-    )
-    summary = run_scrape(params, telemetry=recorder.sink)
+    recorder, summary = record_a_live_run(tmp_path, free_port(), live_connect_s=2)
     assert summary["state"] == "succeeded"
-    recorder.close()
     assert temporal_rows(tmp_path / "file.rrd")[paths.FORCE] == summary["control_steps"]
     assert recorder.wait_for_live(timeout_s=30), "the live stream was still waiting for its server after 30 s"
     assert recorder.live_state == "gave up"  # and what it held for the server is let go
