@@ -131,12 +131,17 @@ def create_app(settings: Settings | None = None, executor: Executor | None = Non
 
 
 def executor_for(settings: Settings) -> Executor:
-    """Where the service's workers run: ``SCRAPELAB_EXECUTOR`` (local processes by default)."""
+    """Where the service's workers run: ``SCRAPELAB_EXECUTOR`` (local processes by default; ``inline``:
+    threads of this process, server/jobs/inline_executor.py)."""
     if settings.executor == "ray":
         from server.jobs.ray_executor import RayExecutor
 
         assert settings.ray_address is not None  # the settings refuse ray without it
         return RayExecutor(settings.ray_address, settings.ray_namespace, settings.ray_place_timeout_s)
+    if settings.executor == "inline":
+        from server.jobs.inline_executor import InlineExecutor
+
+        return InlineExecutor()
     return LocalProcessExecutor()
 
 

@@ -83,7 +83,10 @@ class Settings(BaseSettings):
         float, Field(gt=0, le=7 * 86_400, description="A 3D replay's process ends after this long without a viewer.")
     ] = 600.0
     # Where workers run (server/jobs/executor.py): this machine's processes, or a Ray cluster's nodes.
-    executor: Literal["local", "ray"] = Field(default="local", description="local: OS processes here; ray: a cluster.")
+    executor: Literal["local", "ray", "inline"] = Field(
+        default="local",
+        description="local: OS processes here; ray: a cluster; inline: threads of the service (tests, a demo).",
+    )
     ray_address: str | None = Field(
         default=None, description="The Ray cluster's head, host:port of its GCS (e.g. 10.0.0.5:6379), for executor ray."
     )

@@ -13,14 +13,10 @@ import logging
 import os
 import sys
 import time
-import traceback
 from pathlib import Path
-from typing import Any
 
 from server.jobs import channel
-from workflows.jobs import RUNNERS, Stopped
-from workflows.messages import ResultMessage
-from workflows.protocols import CommandQueue
+from server.jobs.worker_run import run_job
 
 logger = logging.getLogger("scrapelab.worker")
 
@@ -88,39 +84,7 @@ def main(argv: list[str]) -> int:
             os.getpid(),
         )
         return 3
-    channel.Heartbeat(run_dir).start()
-    sink = channel.MessageWriter(run_dir)
-    started = time.time()
-    reported: list[dict[str, Any]] = []
-
-    def report(outcome: dict[str, Any]) -> None:
-        """The job's end, for the service: a result message, then exit.json (its record of truth)."""
-        if reported:
-            return
-        outcome["duration_s"] = round(time.time() - started, 3)
-        sink(ResultMessage(state=outcome["state"], reason=outcome["reason"], summary=outcome.get("result")))
-        channel.write_exit(run_dir, outcome)
-        reported.append(outcome)
-
-    commands = CommandQueue()
-    channel.CommandFileReader(run_dir, commands).start()
-    try:
-        # A scraping job's robot as the service resolved it at submission (job.json), never re-read.
-        robot = {"robot": job["robot"]} if job.get("robot") is not None else {}
-        outcome = RUNNERS[job["kind"]](run_dir, job["params"], sink, commands, report, **robot)
-    except Stopped as stop:
-        outcome = {"state": "aborted", "reason": f"stopped by {stop}", "result": None}
-    except Exception as err:  # the job failed: record why, for the service and the operator
-        logger.exception("job %s failed", job["id"])
-        outcome = {
-            "state": "failed",
-            "reason": f"{type(err).__name__}: {err}",
-            "result": None,
-            "traceback": traceback.format_exc(limit=8),
-        }
-    report(outcome)
-    sink.close()
-    return 0 if outcome["state"] == "succeeded" else 1
+    return run_job(run_dir, job)
 
 
 if __name__ == "__main__":

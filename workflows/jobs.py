@@ -21,6 +21,7 @@ from typing import TYPE_CHECKING, Any
 from workflows.files import JsonLinesTail
 from workflows.messages import CommandName, Message, MetricsMessage, ProgressMessage, ResultMessage, to_wire
 from workflows.protocols import CommandQueue, CommandSource, Sink
+from workflows.stop_signals import on_stop_signal
 
 if TYPE_CHECKING:
     from workflows.training.evaluation import EpisodeObserver, ObserveEvaluation
@@ -51,8 +52,7 @@ def run_scrape_job(
     def on_sigterm(signum: int, _frame: FrameType | None) -> None:
         commands.put("abort", by=f"signal {signal.Signals(signum).name}")
 
-    signal.signal(signal.SIGTERM, on_sigterm)
-    signal.signal(signal.SIGINT, on_sigterm)
+    on_stop_signal(on_sigterm)
 
     def recording_sink(msg: Message) -> None:
         sink(msg)
@@ -155,7 +155,7 @@ def run_evaluate_job(
     def on_sigterm(signum: int, _frame: FrameType | None) -> None:
         raise Stopped(f"signal {signal.Signals(signum).name}")
 
-    signal.signal(signal.SIGTERM, on_sigterm)
+    on_stop_signal(on_sigterm, (signal.SIGTERM,))
     evaluation = EvaluateParams.model_validate(params)
     record = run_evaluation(evaluation, run_dir=run_dir, observe=record_evaluation(run_dir))
     record.pop("per_episode")

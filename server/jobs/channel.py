@@ -164,6 +164,10 @@ class CommandFileReader(threading.Thread):
         self.commands = commands
         self.period_s = period_s
         self._tail = JsonLinesTail(run_dir / COMMANDS)
+        self._stopped = threading.Event()
+
+    def stop(self) -> None:
+        self._stopped.set()
 
     def read(self) -> int:
         """Take the commands appended since the last read; how many."""
@@ -179,9 +183,9 @@ class CommandFileReader(threading.Thread):
         return taken
 
     def run(self) -> None:
-        while True:
+        while not self._stopped.is_set():
             self.read()
-            time.sleep(self.period_s)
+            self._stopped.wait(self.period_s)
 
 
 class Heartbeat(threading.Thread):
@@ -191,8 +195,12 @@ class Heartbeat(threading.Thread):
         super().__init__(name="job-heartbeat", daemon=True)
         self.path = run_dir / HEARTBEAT
         self.period_s = period_s
+        self._stopped = threading.Event()
+
+    def stop(self) -> None:
+        self._stopped.set()
 
     def run(self) -> None:
-        while True:
+        while not self._stopped.is_set():
             self.path.touch()
-            time.sleep(self.period_s)
+            self._stopped.wait(self.period_s)

@@ -51,6 +51,10 @@ def make_settings(data_dir: Path, **overrides: Any) -> Settings:
         "database_url": test_database_url(),
         "api_tokens": TOKEN_SETTING,
         "poll_interval_s": 0.05,
+        # Jobs in threads of the test's process (server/jobs/inline_executor.py): the supervisor's
+        # logic without a Python start per job. A test of what needs a process asks for
+        # ``executor="local"`` (and is marked ``process``).
+        "executor": "inline",
         "abort_grace_s": 3.0,
         "kill_grace_s": 3.0,
         # The live viewers have tests of their own (test_telemetry.py); recordings are always written.
@@ -166,8 +170,10 @@ def kill_leftover_workers(settings: Settings) -> None:
         workers = connection.execute(text("select worker_id from jobs where worker_id is not null")).scalars().all()
     engine.dispose()
     for worker in workers:
-        with suppress(ProcessLookupError, PermissionError):
-            os.killpg(int(worker.split(":")[0]), signal.SIGKILL)
+        pid = worker.split(":")[0]
+        if pid.isdigit():  # an inline worker (a thread) has no process: its service's end ends it
+            with suppress(ProcessLookupError, PermissionError):
+                os.killpg(int(pid), signal.SIGKILL)
 
 
 @contextmanager

@@ -94,7 +94,7 @@ export function lineChart({ title, xLabel = "", yLabel = "", emptyText = "No dat
       fill(legend);
       return;
     }
-    let x0 = zoom ? zoom[0] : xMin ?? Math.min(...xs);
+    const x0 = zoom ? zoom[0] : xMin ?? Math.min(...xs);
     let x1 = zoom ? zoom[1] : xMax ?? Math.max(...xs);
     if (x1 === x0) x1 = x0 + 1;
     let y0 = yMin ?? Math.min(...ys);

@@ -24,6 +24,7 @@ import numpy as np
 import yaml
 
 from workflows.files import atomic_write_json, atomic_write_text, read_json, read_jsonl, write_atomically
+from workflows.stop_signals import on_stop_signal
 from workflows.training.config import TrainConfig
 
 TARGET_SUCCESS = 0.9
@@ -70,7 +71,7 @@ def run_experiment(
     def forward_stop(signum: int, _frame: Any) -> None:
         stop_file.touch()
 
-    previous = signal.signal(signal.SIGTERM, forward_stop)
+    restore = on_stop_signal(forward_stop, (signal.SIGTERM,))
     try:
         while pending or running:
             while pending and len(running) < workers and not stop_file.exists():
@@ -87,7 +88,7 @@ def run_experiment(
                     del running[seed]
             time.sleep(0.2)
     finally:
-        signal.signal(signal.SIGTERM, previous)
+        restore()
     summary = aggregate([run_dir / f"seed_{s}" for s in seeds], run_dir, title=_title(config))
     summary["exit_codes"] = {str(k): v for k, v in sorted(codes.items())}
     placed = {seed: process for seed, process in sorted(started.items()) if isinstance(process, PlacedSeed)}

@@ -20,6 +20,7 @@ from stable_baselines3.common.callbacks import BaseCallback
 
 from workflows.files import atomic_write_json
 from workflows.messages import ProgressMessage
+from workflows.stop_signals import on_stop_signal
 from workflows.training.artifacts import save_model_atomically
 from workflows.training.progress import PROGRESS_FILE, progress_record
 
@@ -43,8 +44,7 @@ class StopFlag:
         def handler(signum: int, _frame: FrameType | None) -> None:
             self.set(f"signal {signal.Signals(signum).name}")
 
-        signal.signal(signal.SIGTERM, handler)
-        signal.signal(signal.SIGINT, handler)
+        on_stop_signal(handler)
 
     def is_set(self) -> bool:
         now = time.monotonic()

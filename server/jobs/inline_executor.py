@@ -1,0 +1,142 @@
+"""Workers as threads of the service's own process: the same job runners, the same job-directory
+files, no process of their own.
+
+``InlineExecutor`` implements ``Executor``: each job runs ``server.jobs.worker_run.run_job``
+(what ``python -m server.worker`` runs once its launcher has recorded it) in a thread, against the job's
+directory, and the supervisor hears it through the same :class:`~server.jobs.transport.JobDirectory`
+as a local worker's. So the supervisor's drain, apply, leases, operator actions, store and REST
+paths run unchanged, without starting a Python interpreter per job: the service's logic can be
+tested in seconds (``tests/support``), and ``scrapelab serve --executor inline`` runs a laptop demo.
+
+What a thread cannot do, and it does not pretend to:
+
+- **No SIGKILL.** A signal reaches a job as its handler (``workflows/stop_signals.py``): SIGTERM and
+  SIGINT as the job's own stop. A kill (SIGKILL, or a stop signal the job installed no handler for)
+  raises :class:`Killed` in the job's thread: its ``finally`` blocks still run, and a job stuck in
+  native code ends only when that code returns. The handle reports the kill once the thread ended.
+- **No isolation.** A job that crashes the interpreter, or exhausts its memory, takes the service
+  with it; its threads share the service's cores and its environment.
+- **No life beyond the service.** Its workers end with the process: a restarted service finds none
+  to re-attach to (a service restarted in the same process, as tests do, does).
+
+Use the local executor (processes) or Ray for real work on a robot.
+"""
+
+from __future__ import annotations
+
+import itertools
+import logging
+import os
+import signal
+import threading
+from pathlib import Path
+
+from server.jobs import channel
+from server.jobs.executor import ExitStatus, WorkerHandle
+from server.jobs.transport import JobDirectory, Transport
+from workflows import stop_signals
+
+logger = logging.getLogger("scrapelab.inline")
+
+_ids = itertools.count(1)
+_lock = threading.Lock()
+_live: dict[str, InlineWorker] = {}  # worker id -> its handle, while its thread runs
+
+
+class Killed(BaseException):
+    """Raised in an inline worker's thread by a kill: the job ends at once, reporting nothing, as a
+    killed process would (its ``finally`` blocks run; a process's would not)."""
+
+
+class _JobLog(logging.Handler):
+    """The thread's log records into the job's log file, where a worker process's output goes: the
+    supervisor quotes its last line as a failure's reason."""
+
+    def __init__(self, path: Path, thread_ident: int) -> None:
+        super().__init__(level=logging.INFO)
+        self.path = path
+        self.thread_ident = thread_ident
+        self.setFormatter(logging.Formatter("%(asctime)s %(levelname)s %(name)s: %(message)s"))
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        return record.thread == self.thread_ident
+
+    def emit(self, record: logging.LogRecord) -> None:
+        try:
+            with self.path.open("a", encoding="utf-8") as log:
+                log.write(self.format(record) + "\n")
+        except OSError:
+            self.handleError(record)
+
+
+class InlineWorker:
+    """A job's thread: ``poll`` says how it ended, ``send_signal`` delivers what a thread can take."""
+
+    def __init__(self, run_dir: Path, worker_id: str) -> None:
+        self.run_dir = run_dir
+        self.worker_id = worker_id
+        self.code: int | None = None
+        self.killed_by: str | None = None
+        self.thread = threading.Thread(target=self._run, name=f"inline-worker {run_dir.name}", daemon=True)
+
+    def _run(self) -> None:
+        from server.jobs.worker_run import run_job  # the job runners, imported with the first job
+
+        ident = threading.get_ident()
+        handler = _JobLog(self.run_dir / channel.LOG, ident)
+        logging.getLogger().addHandler(handler)
+        try:
+            job = channel.read_job_file(self.run_dir)
+            self.code = run_job(self.run_dir, job)
+        except Killed:
+            logger.info("job %s: inline worker killed (%s)", self.run_dir.name, self.killed_by)
+        except Exception:  # what a worker process would die of: its log says why
+            logger.exception("job %s: inline worker died", self.run_dir.name)
+            self.code = 1
+        finally:
+            logging.getLogger().removeHandler(handler)
+            stop_signals.forget(ident)
+            with _lock:
+                _live.pop(self.worker_id, None)
+
+    def poll(self) -> ExitStatus | None:
+        if self.thread.is_alive():
+            return None
+        if self.killed_by is not None and self.code is None:
+            return ExitStatus(code=None, signal=self.killed_by)
+        return ExitStatus(code=self.code if self.code is not None else 1)
+
+    def send_signal(self, sig: signal.Signals) -> None:
+        ident = self.thread.ident
+        if ident is None or not self.thread.is_alive():
+            return
+        if sig in stop_signals.STOP_SIGNALS and stop_signals.deliver(ident, sig):
+            return
+        if sig in (signal.SIGKILL, *stop_signals.STOP_SIGNALS):  # a process would die of these
+            self.killed_by = sig.name
+            stop_signals.raise_in_thread(ident, Killed)
+        # Other signals (SIGSTOP, SIGCONT, ...) have no meaning for a thread: a test that needs
+        # them needs a worker process.
+
+
+class InlineExecutor:
+    """Jobs in threads of this process: see the module's docstring for what that cannot do."""
+
+    name = "inline"
+
+    def transport(self, run_dir: Path) -> Transport:
+        return JobDirectory(run_dir)
+
+    def launch(self, job_id: str, run_dir: Path, env: dict[str, str]) -> WorkerHandle:
+        # ``env`` (thread counts, niceness) is for a process of its own: a thread shares the service's.
+        worker_id = f"inline:{os.getpid()}:{next(_ids)}"
+        channel.write_worker_id(run_dir, worker_id)  # recorded before it runs, as a process's is
+        handle = InlineWorker(run_dir, worker_id)
+        with _lock:
+            _live[worker_id] = handle
+        handle.thread.start()
+        return handle
+
+    def attach(self, worker_id: str, run_dir: Path) -> WorkerHandle | None:
+        with _lock:
+            return _live.get(worker_id)

@@ -1,0 +1,119 @@
+"""The inline executor: real job runners in threads of the service, heard through the same job
+directory, and honest about what a thread cannot take (a kill is an exception in its thread)."""
+
+from __future__ import annotations
+
+import signal
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from server.jobs import channel
+from server.jobs.inline_executor import InlineExecutor
+from server.settings import Settings
+from tests.server.conftest import SMALL_SCRAPE, STUCK_SCRAPE, Api, make_settings, running_service, wait_for
+from workflows import jobs, stop_signals
+
+
+def test_a_scraping_job_runs_in_a_thread_and_leaves_the_files_a_worker_process_would(service: Api) -> None:
+    assert service.settings.executor == "inline"
+    job = service.submit("scrape", SMALL_SCRAPE)
+    done = service.wait(job["id"], "succeeded")
+    assert done["result"]["regions_scraped"] == [0, 1], done["result"]
+    run_dir = Path(service.settings.data_dir) / "jobs" / job["id"]
+    assert channel.read_worker_id(run_dir).startswith("inline:")
+    exit_record = channel.read_exit(run_dir)
+    assert exit_record is not None and exit_record["state"] == "succeeded"
+    assert (run_dir / "recording.rrd").stat().st_size > 0
+    # Its heartbeat and command reader end with it: nothing of the job keeps running.
+    wait_for(
+        lambda: not [t for t in threading.enumerate() if t.name.startswith(("inline-worker", "job-"))],
+        what="the job's threads to end",
+    )
+
+
+def test_an_abort_reaches_a_run_that_waits_for_a_person(service: Api) -> None:
+    job = service.submit("scrape", STUCK_SCRAPE)
+    service.wait(job["id"], "needs_attention")
+    assert service.post(job["id"], "abort").status_code == 200
+    done = service.wait(job["id"], "aborted")
+    assert done["exit_reason"] == "aborted by olive"
+
+
+def hanging_runner(run_dir: Path, params: dict[str, Any], sink: Any, commands: Any, report: Any) -> dict[str, Any]:
+    """A job that hears nothing: no stop handler, never reads its commands."""
+    while True:
+        time.sleep(0.01)
+
+
+def test_a_job_that_ignores_its_abort_is_killed_and_the_kill_is_reported_as_such(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.setitem(jobs.RUNNERS, "evaluate", hanging_runner)
+    settings = make_settings(tmp_path / "data", abort_grace_s=0.5, kill_grace_s=0.5)
+    with running_service(settings) as api:
+        job = api.submit("evaluate", {"episodes": 1})
+        api.wait(job["id"], "running")
+        assert api.post(job["id"], "abort").status_code == 200
+        done = api.wait(job["id"], "aborted", "failed", timeout=60)
+    assert "SIGTERM" in done["exit_reason"] or "aborted by olive" in done["exit_reason"], done["exit_reason"]
+    # The thread took the kill: it wrote no end of its own, as a killed process would not.
+    assert channel.read_exit(Path(settings.data_dir) / "jobs" / job["id"]) is None
+
+
+def test_a_stop_signal_runs_the_jobs_handler_and_its_exception_surfaces_in_the_job() -> None:
+    class Stopped(Exception):
+        pass
+
+    seen: list[str] = []
+    ready = threading.Event()
+
+    def job() -> None:
+        def on_stop(signum: int, _frame: Any) -> None:
+            raise Stopped(f"signal {signal.Signals(signum).name}")
+
+        stop_signals.on_stop_signal(on_stop)
+        ready.set()
+        try:
+            while True:
+                time.sleep(0.01)
+        except Stopped as err:
+            seen.append(str(err))
+
+    thread = threading.Thread(target=job)
+    thread.start()
+    ready.wait(10)
+    assert stop_signals.deliver(thread.ident or 0, signal.SIGTERM)
+    thread.join(30)
+    assert seen == ["signal SIGTERM"]
+    stop_signals.forget(thread.ident or 0)
+    assert not stop_signals.deliver(thread.ident or 0, signal.SIGTERM)
+
+
+def test_in_the_main_thread_a_stop_handler_is_the_processes_own() -> None:
+    calls: list[int] = []
+    restore = stop_signals.on_stop_signal(lambda signum, _frame: calls.append(signum), (signal.SIGUSR1,))
+    try:
+        signal.raise_signal(signal.SIGUSR1)
+    finally:
+        restore()
+    assert calls == [signal.SIGUSR1]
+    assert signal.getsignal(signal.SIGUSR1) is signal.SIG_DFL
+
+
+def test_a_service_started_again_in_the_same_process_reattaches_to_a_running_inline_job(settings: Settings) -> None:
+    with running_service(settings) as first:
+        job = first.submit("scrape", STUCK_SCRAPE)
+        first.wait(job["id"], "needs_attention")
+    with running_service(settings) as second:
+        assert second.job(job["id"])["state"] == "needs_attention"
+        assert second.post(job["id"], "abort").status_code == 200
+        assert second.wait(job["id"], "aborted")["exit_reason"] == "aborted by olive"
+
+
+def test_a_service_in_another_process_finds_no_inline_worker_to_reattach_to(settings: Settings) -> None:
+    executor = InlineExecutor()
+    assert executor.attach("inline:1:999999", Path(settings.data_dir)) is None
