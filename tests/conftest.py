@@ -1,8 +1,12 @@
+"""Fixtures every test may use, and the tiers (``tests/support/tiers.py`` says what each means):
+``pytest`` runs everything, ``pytest -m fast`` the fast tier."""
+
 import gymnasium as gym
 import numpy as np
 import pytest
 
 import workflows.envs.registration  # noqa: F401  (registers the environments)
+from tests.support import tiers
 from workflows.scripted import ScriptedScraper
 
 
@@ -41,3 +45,23 @@ def playwright():
     sync_api = pytest.importorskip("playwright.sync_api")
     with sync_api.sync_playwright() as running:
         yield running
+
+
+def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
+    for item in items:
+        names = set(getattr(item, "fixturenames", ()))
+        for tier, fixtures in tiers.BY_FIXTURE.items():
+            if names & fixtures:
+                item.add_marker(tier)
+        callspec = getattr(item, "callspec", None)
+        if callspec is not None and "ray" in callspec.params.values():
+            item.add_marker("ray")
+        if not any(item.get_closest_marker(tier) for tier in tiers.SLOW):
+            item.add_marker("fast")
+
+
+@pytest.hookimpl(tryfirst=True)
+def pytest_runtest_setup(item: pytest.Item) -> None:
+    """Before the test's fixtures: the services it starts run jobs as processes if its tier says so."""
+    in_processes = any(item.get_closest_marker(tier) for tier in tiers.PROCESS_EXECUTOR_TIERS)
+    tiers.default_executor = "local" if in_processes else "inline"

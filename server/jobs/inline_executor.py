@@ -84,6 +84,7 @@ class InlineWorker:
 
         ident = threading.get_ident()
         handler = _JobLog(self.run_dir / channel.LOG, ident)
+        (self.run_dir / channel.LOG).touch()  # there from the start, as a worker process's output is
         logging.getLogger().addHandler(handler)
         try:
             job = channel.read_job_file(self.run_dir)

@@ -168,6 +168,7 @@ class Supervisor:
         self._recording_notes: dict[str, Future[str | None]] = {}
         self._store_error: tuple[str, float] | None = None
         self._failed_ticks = 0
+        self._rounds = 0  # rounds supervised while leading: what "the supervisor has looked again" waits on
         self._lock = threading.RLock()
         self._wake = threading.Event()
         self._stopping = threading.Event()
@@ -207,6 +208,11 @@ class Supervisor:
     @property
     def running_jobs(self) -> int:
         return len(self._handles)
+
+    @property
+    def rounds(self) -> int:
+        """How many rounds over the jobs this supervisor has made while leading."""
+        return self._rounds
 
     def health(self) -> SupervisorHealth:
         if self._stopping.is_set():
@@ -260,6 +266,7 @@ class Supervisor:
             else:
                 self._keep_up()
                 ok = self.tick()
+                self._rounds += 1
                 delay = self.settings.poll_interval_s
                 if not ok:  # the store refused a write: try again, less often while it goes on
                     delay = min(MAX_BACKOFF_S, delay * 2 ** min(self._failed_ticks, 8))

@@ -3,11 +3,15 @@
 import json
 import subprocess
 
+import pytest
 from rerun.chunk import RrdReader
 
 from tests.cli.conftest import run_cli
 from tests.telemetry.conftest import RERUN_BINARY, rerun_env, temporal_rows
 from workflows.telemetry import rerun_layout as paths
+
+# The terminal commands, as processes.
+pytestmark = pytest.mark.process
 
 
 def test_a_terminal_run_leaves_a_recording_that_rerun_reads(tmp_path):

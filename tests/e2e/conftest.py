@@ -29,8 +29,8 @@ CHROMIUM_ARGS = [
     "--disable-sync",
 ]
 SCREENSHOTS = Path(__file__).resolve().parents[2] / "test-artifacts" / "screenshots"
-# The training job the learning-curves test looks at, started with the service so that it trains
-# while the other tests run: 2 seeds, a few evaluations, small enough for a CPU in seconds.
+# The training job the learning-curves tests look at, trained when the service starts: 2 seeds, a
+# few evaluations, small enough for a CPU in seconds.
 SHORT_EXPERIMENT: dict[str, Any] = {
     "algo": "sac",
     "preset": "cpu",
@@ -58,10 +58,15 @@ def service(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Service]:
         rerun_grpc_port=free_port(),
         rerun_web_port=free_port(),
         port=free_port(),
+        # Worker processes, as a chemist's service runs them (the tests of the service's logic use
+        # the inline executor).
+        executor="local",
     )
     with serving(settings) as url, httpx.Client(base_url=url, timeout=30) as client:
         service = Service(url, Api(client, settings))  # type: ignore[arg-type]  # httpx.Client has the same calls
         service.experiment_id = service.api.submit("train", SHORT_EXPERIMENT)["id"]
+        # Trained once, before the pages are looked at: no training shares the cores with them.
+        service.api.wait(service.experiment_id, "succeeded", timeout=900)
         yield service
 
 

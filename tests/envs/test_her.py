@@ -2,8 +2,12 @@
 
 import gymnasium as gym
 import numpy as np
+import pytest
 from sb3_contrib import TQC
 from stable_baselines3 import HerReplayBuffer
+
+# Trains models with SB3.
+pytestmark = pytest.mark.training
 
 
 def test_tqc_with_her_trains_and_relabels_with_the_env_reward():

@@ -4,8 +4,13 @@ import json
 import subprocess
 import sys
 
+import pytest
+
 from tests.cli.conftest import run_cli
 from workflows.messages import SCHEMA_VERSION, parse_message
+
+# The scrape command as a process, supervised over its protocol.
+pytestmark = pytest.mark.process
 
 
 def test_a_supervisor_process_resets_a_stuck_run_over_the_protocol(tmp_path):

@@ -19,6 +19,7 @@ from fastapi.testclient import TestClient
 from server.app import create_app
 from server.jobs.executor import Executor
 from server.settings import Settings
+from tests.support import tiers
 
 TOKENS = {"admin": "ada-secret-0001", "operator": "olive-secret-001", "viewer": "vera-secret-0001"}
 TOKEN_SETTING = "admin:ada-secret-0001:ada,operator:olive-secret-001:olive,viewer:vera-secret-0001:vera"
@@ -52,9 +53,9 @@ def make_settings(data_dir: Path, **overrides: Any) -> Settings:
         "api_tokens": TOKEN_SETTING,
         "poll_interval_s": 0.05,
         # Jobs in threads of the test's process (server/jobs/inline_executor.py): the supervisor's
-        # logic without a Python start per job. A test of what needs a process asks for
-        # ``executor="local"`` (and is marked ``process``).
-        "executor": "inline",
+        # logic without a Python start per job; worker processes for a test marked ``process`` or
+        # ``browser`` (tests/support/tiers.py).
+        "executor": tiers.default_executor,
         "abort_grace_s": 3.0,
         "kill_grace_s": 3.0,
         # The live viewers have tests of their own (test_telemetry.py); recordings are always written.
@@ -89,6 +90,14 @@ class Api:
 
     def post(self, job_id: str, action: str, role: str = "operator") -> Any:
         return self.client.post(f"/api/jobs/{job_id}/{action}", headers=auth(role))
+
+    def supervised(self, rounds: int = 3, timeout: float = 60.0) -> None:
+        """Wait until the service's supervisor has made ``rounds`` more rounds over the jobs: what
+        "it has had every chance to act" means, however slow the machine (not a fixed sleep)."""
+        app = getattr(self.client, "app", None) or SERVED[str(self.client.base_url).rstrip("/")]
+        supervisor = app.state.supervisor
+        target = supervisor.rounds + rounds
+        wait_for(lambda: supervisor.rounds >= target, timeout, f"{rounds} rounds of the supervisor")
 
     def wait(self, job_id: str, *states: str, timeout: float = 90.0, until: Any = None) -> dict[str, Any]:
         """Poll until the job is in one of ``states`` (and ``until(job)`` holds, if given)."""
@@ -176,14 +185,18 @@ def kill_leftover_workers(settings: Settings) -> None:
                 os.killpg(int(pid), signal.SIGKILL)
 
 
+# The apps serving() runs, by their URL: a test's Api on one can still ask its supervisor.
+SERVED: dict[str, Any] = {}
+SERVED_AT: dict[Any, str] = {}
+
+
 @contextmanager
 def serving(service_settings: Settings, executor: Executor | None = None) -> Iterator[str]:
     """The service on a real uvicorn server on loopback, in a thread of this process; on the way
     out it stops, then ends whatever its jobs left running (a failed test's workers too)."""
     # On the settings' port: the links the service gives (viewers, recordings) name it.
-    config = uvicorn.Config(
-        create_app(service_settings, executor), host="127.0.0.1", port=service_settings.port, log_level="warning"
-    )
+    app = create_app(service_settings, executor)
+    config = uvicorn.Config(app, host="127.0.0.1", port=service_settings.port, log_level="warning")
     server = uvicorn.Server(config)
     thread = threading.Thread(target=server.run, daemon=True)
     thread.start()
@@ -193,8 +206,11 @@ def serving(service_settings: Settings, executor: Executor | None = None) -> Ite
             assert time.monotonic() < deadline, "the service did not start"
             time.sleep(0.05)
         port = server.servers[0].sockets[0].getsockname()[1]
-        yield f"http://127.0.0.1:{port}"
+        url = SERVED_AT[app] = f"http://127.0.0.1:{port}"
+        SERVED[url] = app
+        yield url
     finally:
+        SERVED.pop(SERVED_AT.pop(app, ""), None)
         server.should_exit = True
         thread.join(timeout=30)
         kill_leftover_workers(service_settings)

@@ -14,6 +14,9 @@ from server.jobs.params import TrainedPolicyRef, parse_job_policy
 from tests.server.conftest import Api, auth, kill_leftover_workers, make_settings, running_service
 from tests.server.test_training_jobs import TINY
 
+# Trains models with SB3.
+pytestmark = pytest.mark.training
+
 KEPT_MEASURED = {**TINY["eval"], "final_episodes": 2}
 
 

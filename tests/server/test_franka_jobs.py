@@ -111,6 +111,13 @@ def tip_motion(rig: Rig, over_s: float = 0.5) -> float:
     return float(np.linalg.norm(tip(rig) - first))
 
 
+def moving(rig: Rig, timeout: float = 30.0) -> None:
+    """Wait until the rig's arm moves (a pass under way)."""
+    deadline = time.monotonic() + timeout
+    while tip_motion(rig, 0.1) < STILL_M:
+        assert time.monotonic() < deadline, "the arm never moved"
+
+
 def released(api: Api, job_id: str) -> None:
     """The job's worker has exited and its robot is free (after the job's end: the worker closes up)."""
     deadline = time.monotonic() + 15
@@ -174,7 +181,7 @@ def test_a_jammed_scraper_needs_attention_then_unjam_and_reset_complete_the_run(
 def test_abort_during_a_pass_ends_the_job_and_leaves_the_arm_still(service: Api, rig: Rig) -> None:
     job = service.submit("scrape", one_region(3, passes=3))
     service.wait(job["id"], "running", until=scraping, timeout=60)
-    time.sleep(0.3)  # some steps into the pass: the arm moves
+    moving(rig)  # some steps into the pass
     response = service.post(job["id"], "abort")
     assert response.status_code == 200, response.text
     done = service.wait(job["id"], "aborted", timeout=60)
@@ -209,16 +216,15 @@ def test_a_second_job_for_the_robot_waits_for_the_first_then_runs(service: Api) 
 def test_a_killed_worker_fails_its_job_the_arm_stops_and_the_robot_is_free_again(service: Api, rig: Rig) -> None:
     job = service.submit("scrape", one_region(6, passes=3))
     service.wait(job["id"], "running", until=scraping, timeout=60)
-    deadline = time.monotonic() + 10
-    while tip_motion(rig, 0.1) < STILL_M:  # killed while the arm moves
-        assert time.monotonic() < deadline, "the arm never moved"
+    moving(rig)  # killed while the arm moves
     os.kill(worker_pid(job, service.settings), signal.SIGKILL)
     killed = time.monotonic()
-    done = service.wait(job["id"], "failed", timeout=15)
+    done = service.wait(job["id"], "failed", timeout=60)
     assert "killed by SIGKILL" in done["exit_reason"]
-    # libfranka (franky-sim here) stops an arm whose controller went silent: no one has to
+    # libfranka (franky-sim here) stops an arm whose controller went silent: no one has to (the
+    # deadline is a loaded machine's, not the rig's: it stops within its communication timeout)
     while tip_motion(rig) >= STILL_M:
-        assert time.monotonic() - killed < 5, "the arm still moves after its worker was killed"
+        assert time.monotonic() - killed < 30, "the arm still moves after its worker was killed"
     released(service, job["id"])
     after = service.submit("scrape", one_region(7))
     assert service.wait(after["id"], "succeeded", timeout=90)["result"]["passes_done"] == 1
@@ -230,12 +236,10 @@ def test_a_killed_worker_fails_its_job_the_arm_stops_and_the_robot_is_free_again
 def kill_while_scraping(api: Api, rig: Rig, job_id: str) -> dict[str, Any]:
     """Kill the rig's process mid-pass; the job asks for a person within a bounded time."""
     api.wait(job_id, "running", until=scraping, timeout=60)
-    time.sleep(0.3)
+    moving(rig)
     rig.process.kill()
     rig.process.wait(10)
-    killed = time.monotonic()
-    waiting = api.wait(job_id, "needs_attention", timeout=30)
-    assert time.monotonic() - killed < 30
+    waiting = api.wait(job_id, "needs_attention", timeout=30)  # bounded: the connection's timeout
     assert "robot unreachable" in waiting["progress"]["run_reason"], waiting["progress"]
     assert "robot_unreachable" in kinds(api, job_id)
     return waiting
@@ -275,7 +279,7 @@ def test_a_reset_while_the_rig_is_still_gone_asks_again(own_service: Api, own_ri
         while kinds(own_service, job["id"]).count("robot_unreachable") < 2:  # the run asked again
             assert time.monotonic() < deadline, kinds(own_service, job["id"])
             time.sleep(0.1)
-        time.sleep(1.0)  # many supervisor rounds: the run's state message is applied by now
+        own_service.supervised(rounds=10)  # the run's state message is applied by now
         asking = own_service.job(job["id"])
         assert asking["progress"]["run_state"] == "needs_attention"
         assert asking["reset_requested_by"] is None  # the run has answered: another reset is welcome

@@ -104,6 +104,7 @@ def state_reason(api: Api, job_id: str, state: str) -> str:
     return next(e["message"] for e in api.events(job_id) if e["kind"] == "state" and e["data"].get("to") == state)
 
 
+@pytest.mark.process  # the failed run's worker is killed
 def test_a_stuck_run_and_a_failed_one_each_notify_once_with_name_reason_and_link(
     tmp_path: Path, receiver: Receiver
 ) -> None:
@@ -112,7 +113,7 @@ def test_a_stuck_run_and_a_failed_one_each_notify_once_with_name_reason_and_link
         job = submit(api, "scrape", STUCK_SCRAPE, name="Vial 12, second try", sample="V-12")
         api.wait(job["id"], "needs_attention")
         wait_for(lambda: receiver.messages, 30, "the notification of the stuck run")
-        time.sleep(1.0)  # the supervisor goes on publishing the stuck run: still one message
+        api.supervised(rounds=10)  # the supervisor goes on publishing the stuck run: still one message
         assert len(receiver.messages) == 1, receiver.messages
         message = receiver.messages[0]
         text = f"{message['title']}\n{message['message']}"

@@ -36,6 +36,9 @@ from tests.server.conftest import (
 )
 from tests.server.processes import ServiceProcess
 
+# Services as processes, killed, stopped and restarted; workers killed and frozen.
+pytestmark = pytest.mark.process
+
 TERMINAL = {"succeeded", "failed", "aborted"}
 ONE_PASS = {"policy": "scripted", "regions": 1, "passes": 1}
 

@@ -16,6 +16,7 @@ import pytest
 import yaml
 
 pytest.importorskip("ray", reason="the Ray executor's tests need Ray: pip install -e '.[ray]'")
+from server.settings import Settings
 from tests.server.conftest import RAY_ROBOT, STUCK_SCRAPE, Api, make_settings, running_service, wait_for
 from tests.server.test_training_jobs import TINY
 
@@ -158,4 +159,4 @@ def test_the_ray_executor_is_refused_without_the_clusters_address(tmp_path: Path
 
     with pytest.raises(ValidationError, match="SCRAPELAB_RAY_ADDRESS"):
         make_settings(tmp_path / "data", executor="ray")
-    assert make_settings(tmp_path / "data").executor == "local"  # the default is unchanged
+    assert Settings(data_dir=tmp_path / "data").executor == "local"  # the default is unchanged

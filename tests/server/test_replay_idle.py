@@ -20,6 +20,9 @@ from websockets.typing import Subprotocol
 from server.viewer_processes import PROCESS_DIR, Identity, holders
 from tests.server.conftest import SMALL_SCRAPE, Api, kill_leftover_workers, make_settings, running_service, wait_for
 
+# A replay's process that ends when nobody watches it.
+pytestmark = pytest.mark.process
+
 IDLE_S = 4.0
 
 

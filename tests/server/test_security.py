@@ -23,6 +23,7 @@ from tests.server.conftest import (
     make_settings,
     running_service,
     serving,
+    wait_for,
 )
 
 COOKIE = "scrapelab_session"
@@ -203,7 +204,12 @@ def test_an_expired_session_is_401(tmp_path: Path) -> None:
     with running_service(make_settings(tmp_path / "data", session_ttl_s=3.0)) as api:
         cookie = sign_in(api, "viewer").cookies[COOKIE]
         assert api.client.get("/api/jobs", headers=with_cookie(cookie)).status_code == 200
-        time.sleep(3.1)
+        # Waited for, not slept through: it is 401 once its time is up, however busy the machine.
+        wait_for(
+            lambda: api.client.get("/api/me", headers=with_cookie(cookie)).status_code == 401,
+            60,
+            "the session to expire",
+        )
         assert api.client.get("/api/stream", headers=with_cookie(cookie)).status_code == 401
         # Reads are public here: once the browser has dropped the cookie, it reads anonymously again.
         assert api.client.get("/api/jobs").status_code == 200

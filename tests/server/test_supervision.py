@@ -26,10 +26,31 @@ from tests.server.conftest import (
 TRAIN_LONG = {"algo": "sac", "preset": "cpu", "steps": 50_000, "eval": {"every": 10_000, "episodes": 2}}
 
 
-@pytest.fixture(params=EXECUTORS)
-def settings(request: pytest.FixtureRequest, tmp_path: Path) -> Settings:
-    """Every test here runs on each executor: local processes, and a Ray cluster on loopback."""
-    return make_settings(tmp_path / "data", **executor_settings(request.param, request))
+pytestmark = pytest.mark.process
+
+# The behaviours whose path differs on a Ray cluster (commands, signals and re-attaching through its
+# driver, seeds spread over nodes): these run on both executors, the rest on local processes only.
+ON_RAY_TOO = {
+    "test_a_stuck_scraper_needs_attention_and_reset_resumes_the_run_to_success",
+    "test_abort_during_scraping_stops_the_run_safely_and_leaves_no_process",
+    "test_abort_of_an_experiment_stops_every_seed",
+    "test_a_worker_that_ignores_abort_is_terminated_then_killed",
+    "test_a_killed_worker_is_marked_failed_within_seconds",
+    "test_a_restarted_service_reattaches_to_a_running_job",
+    "test_a_job_claimed_but_never_started_is_queued_again_and_runs_once",
+}
+
+
+def pytest_generate_tests(metafunc: pytest.Metafunc) -> None:
+    if "executor" in metafunc.fixturenames:
+        executors = EXECUTORS if metafunc.function.__name__ in ON_RAY_TOO else ["local"]
+        metafunc.parametrize("executor", executors)
+
+
+@pytest.fixture
+def settings(executor: str, request: pytest.FixtureRequest, tmp_path: Path) -> Settings:
+    """Real worker processes: local ones, and for ``ON_RAY_TOO`` a Ray cluster's on loopback."""
+    return make_settings(tmp_path / "data", **executor_settings(executor, request))
 
 
 def _kinds(api: Api, job_id: str) -> list[str]:

@@ -99,6 +99,7 @@ def test_evaluation_and_training_jobs_record_their_episodes(service: Api, tmp_pa
     assert temporal_rows(path)[paths.FORCE] > 0  # the evaluation episodes, step by step
 
 
+@pytest.mark.process  # the live viewers' and the replay's processes
 def test_a_running_job_links_its_live_viewers_and_a_finished_one_its_replay(tmp_path) -> None:  # type: ignore[no-untyped-def]
     settings: Settings = make_settings(
         tmp_path / "data", rerun_viewer=True, viser_view=True, rerun_grpc_port=free_port(), rerun_web_port=free_port()

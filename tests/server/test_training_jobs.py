@@ -3,7 +3,12 @@ their policies by evaluation and scraping jobs."""
 
 from __future__ import annotations
 
+import pytest
+
 from tests.server.conftest import Api
+
+# Trains models with SB3.
+pytestmark = pytest.mark.training
 
 TINY = {
     "algo": "sac",

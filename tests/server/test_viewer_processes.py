@@ -23,6 +23,9 @@ from server.viewer_processes import Identity, ProcessRecords, holders, terminate
 from tests.server.conftest import TOKEN_SETTING, auth, kill_leftover_workers
 from tests.server.processes import ServiceProcess
 
+# The live viewers' and replays' processes, left behind by a killed service and ended.
+pytestmark = pytest.mark.process
+
 QUICK_SCRAPE = {"policy": "scripted", "regions": 1, "passes": 1}
 
 

@@ -8,6 +8,11 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
+# scripts/episode_ends.py as a process.
+pytestmark = pytest.mark.process
+
 ROOT = Path(__file__).resolve().parents[2]
 SCRIPT = ROOT / "scripts" / "episode_ends.py"
 SHIPPED = ROOT / "workflows" / "policies" / "tqc_panda_scrape_v0.zip"

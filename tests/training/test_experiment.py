@@ -2,9 +2,13 @@
 
 import json
 
+import pytest
 from PIL import Image
 
 from workflows.training.experiment import aggregate, run_experiment
+
+# Trains models with SB3.
+pytestmark = pytest.mark.training
 
 
 def test_two_seeds_in_parallel_are_aggregated(tmp_path, tiny_config):

@@ -13,6 +13,9 @@ from workflows.training.config import TrainConfig, build_config, load_config_fil
 from workflows.training.envs import make_env
 from workflows.training.trainer import train
 
+# Trains models with SB3.
+pytestmark = pytest.mark.training
+
 CONFIGS = Path(__file__).parents[2] / "workflows" / "training" / "configs"
 
 

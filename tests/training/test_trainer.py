@@ -24,6 +24,9 @@ from workflows.training.evaluation import evaluate
 from workflows.training.policy import load_policy
 from workflows.training.trainer import train
 
+# Trains models with SB3.
+pytestmark = pytest.mark.training
+
 
 class CountingObserver:
     """What watches the evaluation episodes, as the edge would give it (a recording)."""
