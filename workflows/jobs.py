@@ -18,6 +18,7 @@ from pathlib import Path
 from types import FrameType
 from typing import TYPE_CHECKING, Any
 
+from workflows import job_environ
 from workflows.files import JsonLinesTail
 from workflows.messages import CommandName, Message, MetricsMessage, ProgressMessage, ResultMessage, to_wire
 from workflows.protocols import CommandQueue, CommandSource, Sink
@@ -177,7 +178,7 @@ def record_training_evaluations(run_dir: Path) -> ObserveEvaluation:
         recorder = RerunRecorder(
             run_dir / RECORDING,
             scene=ScrapeScene.for_env(env_kwargs),
-            grpc_url=os.environ.get("SCRAPELAB_RERUN_GRPC") or None,
+            grpc_url=job_environ.get("SCRAPELAB_RERUN_GRPC") or None,
             name=f"training {run_dir.name} evaluations",
         )
         try:

@@ -6,7 +6,7 @@ files, no process of their own.
 directory, and the supervisor hears it through the same :class:`~server.jobs.transport.JobDirectory`
 as a local worker's. So the supervisor's drain, apply, leases, operator actions, store and REST
 paths run unchanged, without starting a Python interpreter per job: the service's logic can be
-tested in seconds (``tests/support``), and ``scrapelab serve --executor inline`` runs a laptop demo.
+tested in seconds (``tests/support``), and ``SCRAPELAB_EXECUTOR=inline scrapelab serve`` runs a laptop demo.
 
 What a thread cannot do, and it does not pretend to:
 
@@ -15,7 +15,8 @@ What a thread cannot do, and it does not pretend to:
   raises :class:`Killed` in the job's thread: its ``finally`` blocks still run, and a job stuck in
   native code ends only when that code returns. The handle reports the kill once the thread ended.
 - **No isolation.** A job that crashes the interpreter, or exhausts its memory, takes the service
-  with it; its threads share the service's cores and its environment.
+  with it; its threads share the service's cores and its environment (what the service tells a
+  job, the live viewers' addresses, reaches its thread through ``workflows/job_environ.py``).
 - **No life beyond the service.** Its workers end with the process: a restarted service finds none
   to re-attach to (a service restarted in the same process, as tests do, does).
 
@@ -34,7 +35,7 @@ from pathlib import Path
 from server.jobs import channel
 from server.jobs.executor import ExitStatus, WorkerHandle
 from server.jobs.transport import JobDirectory, Transport
-from workflows import stop_signals
+from workflows import job_environ, stop_signals
 
 logger = logging.getLogger("scrapelab.inline")
 
@@ -72,9 +73,10 @@ class _JobLog(logging.Handler):
 class InlineWorker:
     """A job's thread: ``poll`` says how it ended, ``send_signal`` delivers what a thread can take."""
 
-    def __init__(self, run_dir: Path, worker_id: str) -> None:
+    def __init__(self, run_dir: Path, worker_id: str, env: dict[str, str] | None = None) -> None:
         self.run_dir = run_dir
         self.worker_id = worker_id
+        self.env = dict(env or {})
         self.code: int | None = None
         self.killed_by: str | None = None
         self.thread = threading.Thread(target=self._run, name=f"inline-worker {run_dir.name}", daemon=True)
@@ -88,7 +90,8 @@ class InlineWorker:
         logging.getLogger().addHandler(handler)
         try:
             job = channel.read_job_file(self.run_dir)
-            self.code = run_job(self.run_dir, job)
+            with job_environ.given(self.env):  # a thread's environment is the service's
+                self.code = run_job(self.run_dir, job)
         except Killed:
             logger.info("job %s: inline worker killed (%s)", self.run_dir.name, self.killed_by)
         except Exception:  # what a worker process would die of: its log says why
@@ -129,10 +132,11 @@ class InlineExecutor:
         return JobDirectory(run_dir)
 
     def launch(self, job_id: str, run_dir: Path, env: dict[str, str]) -> WorkerHandle:
-        # ``env`` (thread counts, niceness) is for a process of its own: a thread shares the service's.
+        # ``env``'s thread counts and niceness are for a process of its own (a thread shares the
+        # service's); what it tells the job (the live viewers' addresses) reaches it by job_environ.
         worker_id = f"inline:{os.getpid()}:{next(_ids)}"
         channel.write_worker_id(run_dir, worker_id)  # recorded before it runs, as a process's is
-        handle = InlineWorker(run_dir, worker_id)
+        handle = InlineWorker(run_dir, worker_id, env)
         with _lock:
             _live[worker_id] = handle
         handle.thread.start()

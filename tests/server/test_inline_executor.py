@@ -117,3 +117,31 @@ def test_a_service_started_again_in_the_same_process_reattaches_to_a_running_inl
 def test_a_service_in_another_process_finds_no_inline_worker_to_reattach_to(settings: Settings) -> None:
     executor = InlineExecutor()
     assert executor.attach("inline:1:999999", Path(settings.data_dir)) is None
+
+
+def test_a_run_in_a_thread_is_told_what_a_worker_process_is_told_its_3d_view_answers(tmp_path: Path) -> None:
+    """The service's word to a job (here its viser port) reaches a thread, which has no environment
+    of its own (workflows/job_environ.py); the service's own environment is left as it was."""
+    import os
+
+    import httpx
+
+    from server.telemetry import free_port
+
+    settings = make_settings(tmp_path / "data", viser_view=True, port=free_port())
+    with running_service(settings) as api:
+        job = api.submit("scrape", STUCK_SCRAPE)
+        waiting = api.wait(job["id"], "needs_attention")
+        view = waiting["viewers"]["viser"]
+        assert view and view.startswith("http://127.0.0.1:")
+
+        def answers() -> bool:
+            try:
+                return httpx.get(view, timeout=5).status_code == 200
+            except httpx.HTTPError:
+                return False
+
+        wait_for(answers, 60, "the run's 3D view to answer")
+        assert "SCRAPELAB_VISER_PORT" not in os.environ
+        assert api.post(job["id"], "abort").status_code == 200
+        api.wait(job["id"], "aborted")

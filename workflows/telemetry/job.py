@@ -22,6 +22,7 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
+from workflows import job_environ
 from workflows.messages import Message, TelemetryMessage
 from workflows.protocols import Sink, fan_out
 from workflows.telemetry.scene import ScrapeScene
@@ -78,12 +79,12 @@ def run_telemetry(
     recording = SubprocessConsumer(RECORDER, run_dir / RECORDING, scene=scene, wait=False, **options)
     live: list[SubprocessConsumer] = []
     try:
-        grpc_url = os.environ.get("SCRAPELAB_RERUN_GRPC")
+        grpc_url = job_environ.get("SCRAPELAB_RERUN_GRPC")
         if grpc_url:
             live.append(SubprocessConsumer(RECORDER, None, scene=scene, grpc_url=grpc_url, wait=False, **options))
-        port = os.environ.get("SCRAPELAB_VISER_PORT")
+        port = job_environ.get("SCRAPELAB_VISER_PORT")
         if port:  # a 3D view is a convenience: one that cannot start is logged, and the run goes on
-            host = os.environ.get("SCRAPELAB_VISER_HOST", "127.0.0.1")
+            host = job_environ.get("SCRAPELAB_VISER_HOST", "127.0.0.1")
             live.append(SubprocessConsumer(VIEW, scene, host=host, port=int(port), wait=False))
     except BaseException:
         close_all([recording, *live])
