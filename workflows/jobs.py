@@ -10,7 +10,6 @@ known, and returns the job's outcome (state, reason, result).
 from __future__ import annotations
 
 import contextlib
-import os
 import signal
 import threading
 from collections.abc import Callable, Iterator, Mapping
