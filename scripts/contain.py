@@ -185,6 +185,8 @@ def main(argv: list[str]) -> int:
     stop_all(token, f"after the command ended ({time.monotonic() - started:.0f} s)")
     os.close(read_end)
     code = process.returncode
+    how = f"killed by signal {-code}" if code < 0 else f"exit status {code}"
+    print(f"contain: the command ended ({how}) after {time.monotonic() - started:.0f} s", flush=True)
     if timed_out:
         return 124
     return code if code >= 0 else 128 - code

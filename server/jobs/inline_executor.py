@@ -25,11 +25,14 @@ Use the local executor (processes) or Ray for real work on a robot.
 
 from __future__ import annotations
 
+import atexit
+import importlib
 import itertools
 import logging
 import os
 import signal
 import threading
+import time
 from pathlib import Path
 
 from server.jobs import channel
@@ -42,6 +45,47 @@ logger = logging.getLogger("scrapelab.inline")
 _ids = itertools.count(1)
 _lock = threading.Lock()
 _live: dict[str, InlineWorker] = {}  # worker id -> its handle, while its thread runs
+
+# The runners' modules, imported once, by the first job, while the others wait: threads share one
+# import system, and two jobs importing torch at once can meet a partially initialised module.
+RUNNER_MODULES = (
+    "workflows.scraping.runner",
+    "workflows.telemetry.job",
+    "workflows.telemetry.rerun_recording",
+    "workflows.telemetry.evaluation_feed",
+    "workflows.training.trainer",
+    "workflows.training.experiment",
+    "workflows.training.evaluation",
+)
+_imports = threading.Lock()
+_imported = False
+# How long the process's exit waits for the threads of killed jobs to end (a job in native code
+# ends only when that returns): threads still in pybullet or torch when the interpreter goes away
+# crash it.
+EXIT_JOIN_S = 30.0
+
+
+def _import_runners() -> None:
+    global _imported
+    with _imports:
+        if not _imported:
+            for name in RUNNER_MODULES:
+                importlib.import_module(name)
+            _imported = True
+
+
+@atexit.register
+def _end_workers_at_exit() -> None:
+    """At the process's exit, the jobs still running in threads are killed and waited for: a thread
+    cannot outlive its process, and one left in native code while the interpreter finalises crashes
+    it (a segfault, or ``terminate called``) after a clean run."""
+    with _lock:
+        workers = list(_live.values())
+    for worker in workers:
+        worker.send_signal(signal.SIGKILL)
+    deadline = time.monotonic() + EXIT_JOIN_S
+    for worker in workers:
+        worker.thread.join(timeout=max(0.0, deadline - time.monotonic()))
 
 
 class Killed(BaseException):
@@ -79,9 +123,22 @@ class InlineWorker:
         self.env = dict(env or {})
         self.code: int | None = None
         self.killed_by: str | None = None
+        # Held to send the thread a signal, and by the thread to mark its end: a signal never reaches
+        # a thread that has ended, nor a later thread given the same ident.
+        self._signalling = threading.Lock()
+        self._ended = False
         self.thread = threading.Thread(target=self._run, name=f"inline-worker {run_dir.name}", daemon=True)
 
     def _run(self) -> None:
+        try:
+            self._run_job()
+        except Killed:  # a kill that arrived while the job was already closing up: it has ended
+            pass
+        finally:
+            with self._signalling:
+                self._ended = True
+
+    def _run_job(self) -> None:
         from server.jobs.worker_run import run_job  # the job runners, imported with the first job
 
         ident = threading.get_ident()
@@ -90,6 +147,7 @@ class InlineWorker:
         logging.getLogger().addHandler(handler)
         try:
             job = channel.read_job_file(self.run_dir)
+            _import_runners()
             with job_environ.given(self.env):  # a thread's environment is the service's
                 self.code = run_job(self.run_dir, job)
         except Killed:
@@ -111,14 +169,15 @@ class InlineWorker:
         return ExitStatus(code=self.code if self.code is not None else 1)
 
     def send_signal(self, sig: signal.Signals) -> None:
-        ident = self.thread.ident
-        if ident is None or not self.thread.is_alive():
-            return
-        if sig in stop_signals.STOP_SIGNALS and stop_signals.deliver(ident, sig):
-            return
-        if sig in (signal.SIGKILL, *stop_signals.STOP_SIGNALS):  # a process would die of these
-            self.killed_by = sig.name
-            stop_signals.raise_in_thread(ident, Killed)
+        with self._signalling:
+            ident = self.thread.ident
+            if ident is None or self._ended:
+                return
+            if sig in stop_signals.STOP_SIGNALS and stop_signals.deliver(ident, sig):
+                return
+            if sig in (signal.SIGKILL, *stop_signals.STOP_SIGNALS):  # a process would die of these
+                self.killed_by = sig.name
+                stop_signals.raise_in_thread(ident, Killed)
         # Other signals (SIGSTOP, SIGCONT, ...) have no meaning for a thread: a test that needs
         # them needs a worker process.
 

@@ -213,6 +213,7 @@ def test_a_second_job_for_the_robot_waits_for_the_first_then_runs(service: Api) 
     assert done["started_at"] >= released["created_at"]
 
 
+@pytest.mark.process  # its worker process is killed
 def test_a_killed_worker_fails_its_job_the_arm_stops_and_the_robot_is_free_again(service: Api, rig: Rig) -> None:
     job = service.submit("scrape", one_region(6, passes=3))
     service.wait(job["id"], "running", until=scraping, timeout=60)

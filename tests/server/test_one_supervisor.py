@@ -145,7 +145,7 @@ def test_commits_that_fail_are_retried_and_the_worker_record_stays_the_truth(set
         api.wait(job["id"], "running", until=lambda j: j["heartbeat_at"] is not None)
         flaky.failing.set()
         wait_for(lambda: not worker_alive(job, settings), timeout=90, what="the run to end")
-        time.sleep(0.5)
+        api.supervised(rounds=3)  # rounds that try to record its end, and are refused
         assert flaky.refused > 0
         assert api.job(job["id"])["state"] == "running"
         health = api.client.get("/api/health").json()

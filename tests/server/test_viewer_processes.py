@@ -190,8 +190,7 @@ def test_viewers_an_earlier_life_left_running_are_ended_at_the_next_start(servic
     # Hung: stopped, they cannot act on the parent-death signal or the end of their input.
     for process in (old_viewer, old_replay):
         stop(process)
-    service.process.kill()
-    time.sleep(1.0)
+    service.process.kill()  # and reaped: its parent gone, stopped, they could not end with it
     assert old_viewer.alive() and old_replay.alive()  # orphans, holding their ports
 
     service.start()
