@@ -145,3 +145,33 @@ def test_a_run_in_a_thread_is_told_what_a_worker_process_is_told_its_3d_view_ans
         assert "SCRAPELAB_VISER_PORT" not in os.environ
         assert api.post(job["id"], "abort").status_code == 200
         api.wait(job["id"], "aborted")
+
+
+@pytest.mark.process  # a process of its own, to see how it exits
+def test_a_process_that_exits_with_a_job_still_running_in_a_thread_exits_cleanly(tmp_path: Path) -> None:
+    """Jobs left running in threads (one scraping, in pybullet's stepping; one waiting for a person)
+    are killed and waited for at the process's exit: a thread cannot outlive its process, and one
+    left in native code while the interpreter finalises can crash it after a clean run."""
+    import subprocess
+    import sys
+    import textwrap
+
+    script = textwrap.dedent(
+        f"""
+        from pathlib import Path
+        from tests.server.conftest import STUCK_SCRAPE, make_settings, running_service
+        settings = make_settings(Path({str(tmp_path / "data")!r}), executor="inline")
+        with running_service(settings) as api:
+            stuck = api.submit("scrape", STUCK_SCRAPE)
+            api.wait(stuck["id"], "needs_attention")
+            busy = api.submit("scrape", {{"policy": "scripted", "regions": 24, "passes": 5}})
+            api.wait(busy["id"], "running", until=lambda job: job["progress"].get("run_state") == "scraping")
+            print("left running:", stuck["id"], busy["id"], flush=True)
+        """
+    )
+    done = subprocess.run(
+        [sys.executable, "-c", script], capture_output=True, text=True, timeout=300, cwd=Path(__file__).parents[2]
+    )
+    assert done.returncode == 0, done.stdout[-2000:] + done.stderr[-3000:]
+    assert "left running:" in done.stdout
+    assert "terminate called" not in done.stderr and "Fatal Python error" not in done.stderr
