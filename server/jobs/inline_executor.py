@@ -81,16 +81,32 @@ def _end_workers_at_exit() -> None:
     it (a segfault, or ``terminate called``) after a clean run."""
     with _lock:
         workers = list(_live.values())
-    for worker in workers:
-        worker.send_signal(signal.SIGKILL)
     deadline = time.monotonic() + EXIT_JOIN_S
+    for worker in workers:  # killed from this thread: no new thread is started at exit
+        ident = worker.thread.ident
+        if ident is not None:
+            worker.killed_by = worker.killed_by or "SIGKILL"
+            worker._kill(ident, deadline)
     for worker in workers:
         worker.thread.join(timeout=max(0.0, deadline - time.monotonic()))
 
 
 class Killed(BaseException):
     """Raised in an inline worker's thread by a kill: the job ends at once, reporting nothing, as a
-    killed process would (its ``finally`` blocks run; a process's would not)."""
+    killed process would (its ``finally`` blocks run; a process's would not).
+
+    Made in the thread it is raised in, it notes that thread: a kill is raised again until the
+    job's own thread has taken it. (A thread that is being started shares its parent's ident for a
+    moment, so one raise can land in the new thread instead, or be undone for touching two.)"""
+
+    def __init__(self, *args: object) -> None:
+        super().__init__(*args)
+        # No lock here: it is made at any instruction of its thread, perhaps one holding a lock.
+        _took_a_kill.add(threading.get_ident())  # one call, atomic under the GIL
+
+
+_took_a_kill: set[int] = set()  # idents of threads a Killed was raised in, until their worker ends
+KILL_RETRY_S = 0.2
 
 
 class _JobLog(logging.Handler):
@@ -127,9 +143,11 @@ class InlineWorker:
         # a thread that has ended, nor a later thread given the same ident.
         self._signalling = threading.Lock()
         self._ended = False
+        self._killer: threading.Thread | None = None
         self.thread = threading.Thread(target=self._run, name=f"inline-worker {run_dir.name}", daemon=True)
 
     def _run(self) -> None:
+        _took_a_kill.discard(threading.get_ident())  # an earlier thread's, of the same ident
         try:
             self._run_job()
         except Killed:  # a kill that arrived while the job was already closing up: it has ended
@@ -137,6 +155,7 @@ class InlineWorker:
         finally:
             with self._signalling:
                 self._ended = True
+            _took_a_kill.discard(threading.get_ident())
 
     def _run_job(self) -> None:
         from server.jobs.worker_run import run_job  # the job runners, imported with the first job
@@ -161,6 +180,15 @@ class InlineWorker:
             with _lock:
                 _live.pop(self.worker_id, None)
 
+    def _kill(self, ident: int, deadline: float = float("inf")) -> None:
+        """Raise :class:`Killed` in the job's thread, again until that thread has taken it."""
+        while time.monotonic() < deadline:
+            with self._signalling:
+                if self._ended or ident in _took_a_kill:
+                    return
+                stop_signals.raise_in_thread(ident, Killed)
+            time.sleep(KILL_RETRY_S)
+
     def poll(self) -> ExitStatus | None:
         if self.thread.is_alive():
             return None
@@ -177,7 +205,11 @@ class InlineWorker:
                 return
             if sig in (signal.SIGKILL, *stop_signals.STOP_SIGNALS):  # a process would die of these
                 self.killed_by = sig.name
-                stop_signals.raise_in_thread(ident, Killed)
+                if self._killer is None:
+                    self._killer = threading.Thread(
+                        target=self._kill, args=(ident,), name=f"inline-kill {self.run_dir.name}", daemon=True
+                    )
+                    self._killer.start()
         # Other signals (SIGSTOP, SIGCONT, ...) have no meaning for a thread: a test that needs
         # them needs a worker process.
 

@@ -64,6 +64,27 @@ def test_a_job_that_ignores_its_abort_is_killed_and_the_kill_is_reported_as_such
     assert channel.read_exit(Path(settings.data_dir) / "jobs" / job["id"]) is None
 
 
+def thread_starting_runner(run_dir: Path, params: dict[str, Any], sink: Any, commands: Any, report: Any) -> Any:
+    """A job that hears nothing and starts thread after thread: a thread being started shares its
+    parent's ident for a moment, where one raise of a kill can miss the job's own thread."""
+    while True:
+        helper = threading.Thread(target=lambda: None)
+        helper.start()
+        helper.join()
+
+
+def test_a_kill_reaches_a_job_that_keeps_starting_threads(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setitem(jobs.RUNNERS, "evaluate", thread_starting_runner)
+    settings = make_settings(tmp_path / "data", abort_grace_s=0.5, kill_grace_s=0.5)
+    with running_service(settings) as api:
+        for _ in range(3):
+            job = api.submit("evaluate", {"episodes": 1})
+            api.wait(job["id"], "running", until=lambda j: j["heartbeat_at"] is not None)
+            assert api.post(job["id"], "abort").status_code == 200
+            done = api.wait(job["id"], "aborted", "failed", timeout=60)
+            assert "aborted by olive" in done["exit_reason"], done["exit_reason"]
+
+
 def test_a_stop_signal_runs_the_jobs_handler_and_its_exception_surfaces_in_the_job() -> None:
     class Stopped(Exception):
         pass
