@@ -98,14 +98,17 @@ def test_force_limit_cuts_the_pass_and_retreats_at_once(rig: Rig) -> None:
         robot.close()
     (result,) = summary["per_pass"]
     assert result["cut_by"] == "force_limit" and result["peak_fz_n"] > params.force_limit_n
-    # The step after the one over the limit is already the retreat's, and it lifts the blade.
+    # The step after the one over the limit is already the retreat's, and the blade rises at once:
+    # within 3 control steps (what the arm measures lags its command by a step, more on a loaded
+    # machine: CI once saw the first retreat step 25 um lower, still settling from the press).
     order = log.messages
     cut = next(i for i, m in enumerate(order) if isinstance(m, EventMessage) and m.kind == "force_limit")
     following = order[cut + 1]
     assert isinstance(following, StateMessage) and following.state == "retreating"
     before = next(m for m in reversed(order[:cut]) if isinstance(m, TelemetryMessage))
-    after = next(m for m in order[cut:] if isinstance(m, TelemetryMessage))
-    assert after.step == before.step + 1 and after.tcp[2] > before.tcp[2]
+    after = [m for m in order[cut:] if isinstance(m, TelemetryMessage)][:3]
+    assert after[0].step == before.step + 1
+    assert max(m.tcp[2] for m in after) > before.tcp[2], [m.tcp[2] for m in [before, *after]]
     assert summary["state"] == "succeeded"
 
 
