@@ -22,6 +22,11 @@ def get(name: str, default: str | None = None) -> str | None:
     return os.environ.get(name, default)
 
 
+def environ() -> dict[str, str]:
+    """The environment for a process the job starts: the process's, with the thread's overlay."""
+    return {**os.environ, **(getattr(_local, "env", None) or {})}
+
+
 @contextmanager
 def given(env: Mapping[str, str]) -> Iterator[None]:
     """Run the block with ``env`` as this thread's job environment."""

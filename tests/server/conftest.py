@@ -187,7 +187,6 @@ def kill_leftover_workers(settings: Settings) -> None:
 
 # The apps serving() runs, by their URL: a test's Api on one can still ask its supervisor.
 SERVED: dict[str, Any] = {}
-SERVED_AT: dict[Any, str] = {}
 
 
 @contextmanager
@@ -200,17 +199,18 @@ def serving(service_settings: Settings, executor: Executor | None = None) -> Ite
     server = uvicorn.Server(config)
     thread = threading.Thread(target=server.run, daemon=True)
     thread.start()
+    url = ""
     try:
         deadline = time.monotonic() + 30
         while not server.started:
             assert time.monotonic() < deadline, "the service did not start"
             time.sleep(0.05)
         port = server.servers[0].sockets[0].getsockname()[1]
-        url = SERVED_AT[app] = f"http://127.0.0.1:{port}"
+        url = f"http://127.0.0.1:{port}"
         SERVED[url] = app
         yield url
     finally:
-        SERVED.pop(SERVED_AT.pop(app, ""), None)
+        SERVED.pop(url, None)
         server.should_exit = True
         thread.join(timeout=30)
         kill_leftover_workers(service_settings)

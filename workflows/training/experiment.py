@@ -23,6 +23,7 @@ from typing import Any, Protocol, runtime_checkable
 import numpy as np
 import yaml
 
+from workflows import job_environ
 from workflows.files import atomic_write_json, atomic_write_text, read_json, read_jsonl, write_atomically
 from workflows.stop_signals import on_stop_signal
 from workflows.training.config import TrainConfig
@@ -108,7 +109,8 @@ def _start_seed(config: TrainConfig, seed: int, run_dir: Path, quiet: bool) -> s
     run_dir.mkdir(parents=True, exist_ok=True)
     seed_config = run_dir / "requested_config.yaml"
     seed_config.write_text(yaml.safe_dump(json.loads(config.model_copy(update={"seed": seed}).model_dump_json())))
-    env = {**os.environ, "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1", "SCRAPELAB_TORCH_THREADS": "1"}
+    # What the service told the job (the live viewer's address) goes to its seeds, from a thread too.
+    env = {**job_environ.environ(), "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1", "SCRAPELAB_TORCH_THREADS": "1"}
     log = open(run_dir / "train.log", "wb")  # noqa: SIM115  (the child writes to it; closed with the process)
     return subprocess.Popen(
         [sys.executable, "-m", "scrapelab.cli", "train", "--config", str(seed_config), "--out", str(run_dir)],
