@@ -24,7 +24,8 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 TIERS = {"fast": ["-m", "fast"], "all": []}
-SUMMARY = re.compile(r"=+ (.*(?:passed|failed|error).*) in [\d.]+s")
+# pytest's last line, with or without -q's "=" decoration: "422 passed, 159 deselected in 295.89s"
+SUMMARY = re.compile(r"^=*\s*(\d+ (?:passed|failed|errors?)\b.*?) in [\d.]+s", re.MULTILINE)
 
 
 def run_tier(clone: Path, tier: str, deadline: float) -> tuple[float, str, int]:
