@@ -154,13 +154,14 @@ def test_a_scraping_job_on_the_rig_succeeds_with_the_rigs_powder(service: Api, r
 
 
 def test_a_jammed_scraper_needs_attention_then_unjam_and_reset_complete_the_run(service: Api, rig: Rig) -> None:
-    job = service.submit("scrape", one_region(2))
+    # Three passes: on a loaded machine the first may be over before the test has looked at the blade.
+    job = service.submit("scrape", one_region(2, passes=3))
     service.wait(job["id"], "running", until=scraping, timeout=60)
     # Jammed once the blade is on its way (jammed at the start pose, the retreat would have nowhere to go).
-    start, deadline = tip(rig), time.monotonic() + 20
+    start, deadline = tip(rig), time.monotonic() + 30
     while np.linalg.norm(tip(rig) - start) < 0.008:
+        assert service.job(job["id"])["state"] == "running", "the run ended before the blade was seen moving"
         assert time.monotonic() < deadline, "the blade never left its start pose"
-        time.sleep(0.05)
     side_channel(rig, "jam")  # the blade wedged in the vial: no motion of the arm moves it
     try:
         waiting = service.wait(job["id"], "needs_attention", timeout=60)
@@ -171,7 +172,7 @@ def test_a_jammed_scraper_needs_attention_then_unjam_and_reset_complete_the_run(
     response = service.post(job["id"], "reset")
     assert response.status_code == 200, response.text
     done = service.wait(job["id"], "succeeded", timeout=90)
-    assert done["result"]["passes_done"] == 1 and done["result"]["powder_measured"] is True
+    assert done["result"]["passes_done"] == 3 and done["result"]["powder_measured"] is True
     events = service.events(job["id"])
     assert next(e for e in events if e["kind"] == "reset")["by"] == "olive"
     transitions = [e["data"]["to"] for e in events if e["kind"] == "state"]
