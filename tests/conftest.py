@@ -1,17 +1,21 @@
 """Fixtures every test may use, and the tiers (``tests/support/tiers.py`` says what each means):
 ``pytest`` runs everything, ``pytest -m fast`` the fast tier."""
 
-import gymnasium as gym
-import numpy as np
 import pytest
 
-import workflows.envs.registration  # noqa: F401  (registers the environments)
 from tests.support import tiers
-from workflows.scripted import ScriptedScraper
+
+# gymnasium, pybullet and the environments are imported by the tests that use them (``make_env``,
+# ``run_scripted``, tests/envs/conftest.py), not for every run: ``pytest tests/server/...`` starts
+# without the physics.
 
 
 @pytest.fixture
 def make_env():
+    import gymnasium as gym
+
+    import workflows.envs.registration  # noqa: F401  (registers the environments)
+
     envs = []
 
     def _make(env_id: str = "scrapelab/PandaScrape-v0", **kwargs):
@@ -26,6 +30,10 @@ def make_env():
 
 def run_scripted(env, seed: int, max_steps: int = 50):
     """One scripted episode; returns the list of (obs, reward, terminated, info) after each step."""
+    import numpy as np
+
+    from workflows.scripted import ScriptedScraper
+
     controller = ScriptedScraper(env.unwrapped.spec_)
     obs, _ = env.reset(seed=seed)
     trace = []

@@ -3,7 +3,6 @@ connected for SCRAPELAB_REPLAY_IDLE_S, stays while one watches, and starts again
 
 from __future__ import annotations
 
-import time
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
@@ -81,7 +80,8 @@ def open_replay(api: Api, job_id: str) -> tuple[int, Identity]:
 
 
 def test_an_unwatched_replay_ends_a_watched_one_stays_and_it_starts_again_on_demand(api: Api) -> None:
-    job = api.wait(api.submit("scrape", SMALL_SCRAPE)["id"], "succeeded")
+    submitted = [api.submit("scrape", SMALL_SCRAPE) for _ in range(2)]
+    job, beside = (api.wait(found["id"], "succeeded") for found in submitted)
     records = api.settings.data_dir / PROCESS_DIR
 
     port = replay_port(api, job["id"])
@@ -90,7 +90,13 @@ def test_an_unwatched_replay_ends_a_watched_one_stays_and_it_starts_again_on_dem
     # take longer than the idle time.)
     with watching(port) as ws:
         first = replay_process(port)
-        time.sleep(IDLE_S + 3)
+        # Another run's replay, started after this one and never watched: once it has ended for
+        # being idle, the watched one has been up longer than the idle time.
+        # (Its pid file, written as it starts, is forgotten once it has gone.)
+        replay_port(api, beside["id"])
+        unwatched = f"replay-{beside['id']}.*.json"
+        assert list(records.glob(unwatched)), "the replay beside it was not recorded as it started"
+        wait_for(lambda: not list(records.glob(unwatched)), IDLE_S + 30, "the unwatched replay beside it to end")
         assert first.alive(), "a replay ended while a browser was watching it"
         assert ws.ping().wait(10), "the replay stopped answering the browser watching it"
         assert httpx.get(f"http://127.0.0.1:{port}/", timeout=10).status_code == 200

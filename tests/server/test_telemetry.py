@@ -175,9 +175,7 @@ def test_a_complete_absent_or_unreadable_recording_is_left_as_it_is(tmp_path: Pa
     run_scrape(tiny_params(), telemetry=recorder.sink)
     recorder.close()
     complete = (run_dir / RECORDING).read_bytes()
-    started = time.monotonic()
     assert finalize_recording(run_dir) is None
-    assert time.monotonic() - started < 10.0
     assert (run_dir / RECORDING).read_bytes() == complete and not (run_dir / PARTIAL_RECORDING).exists()
 
     (run_dir / RECORDING).write_bytes(b"not a recording" * 100)

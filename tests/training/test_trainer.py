@@ -193,19 +193,19 @@ def test_stop_request_ends_the_run_with_a_loadable_checkpoint(tmp_path, how):
     run_dir = tmp_path / "run"
     try:
         _wait_for_steps(run_dir, 120)
-        asked = time.monotonic()
+        asked_at = json.loads((run_dir / "progress.json").read_text())["steps"]  # up to a heartbeat (1 s) behind
         if how == "sigterm":
             process.send_signal(signal.SIGTERM)
         else:
             (run_dir / "STOP").touch()
-        process.wait(timeout=30)
-        took = time.monotonic() - asked
+        process.wait(timeout=60)
     finally:
         process.kill()
     assert process.returncode == 0, process.stderr.read() if process.stderr else ""
-    assert took < 15
     result = json.loads((run_dir / "result.json").read_text())
     assert result["end"] == "stopped" and result["steps"] < 100_000
+    # The stop is seen at the next step: the run went on for at most the steps of a progress heartbeat.
+    assert result["steps"] - asked_at < 1_000, (asked_at, result["steps"])
     assert result["stop_reason"] == ("signal SIGTERM" if how == "sigterm" else "stop requested")
     policy = load_policy(run_dir / "model_latest.zip")
     assert policy.manifest["steps"] == result["steps"]
