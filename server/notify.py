@@ -8,13 +8,16 @@ announced once, and never for a change that was rolled back.
 
 Sending never holds up the writer: a notice is queued (bounded; beyond it one is dropped and
 counted) and sent by a thread per URL, each try under a short timeout, retried with a doubling
-backoff. What fails is logged once per distinct error and shown in ``/api/health``, with the URLs'
-secrets masked (Apprise's privacy form, and every part of a URL that form hides).
+backoff. What fails is logged once per distinct error and shown in ``/api/health``; a URL is only
+ever shown as its scheme, host and port (``json://127.0.0.1:8123``), and every other part of it
+(a password, a path token, a ``+Header=``, ``-param=``, ``:field=`` or query value) is masked in
+what Apprise or a plugin says.
 """
 
 from __future__ import annotations
 
 import contextlib
+import contextvars
 import heapq
 import itertools
 import logging
@@ -25,6 +28,7 @@ from collections.abc import Iterator
 from dataclasses import dataclass, field
 from datetime import UTC, datetime
 from typing import TYPE_CHECKING, Any
+from urllib.parse import unquote, unquote_plus
 
 from sqlalchemy import event
 from sqlalchemy.orm import Session, sessionmaker
@@ -44,7 +48,8 @@ _MASK = "****"
 
 @dataclass(frozen=True)
 class NotifyTarget:
-    """One notification URL: the URL itself (a secret: never logged nor shown) and how it is shown."""
+    """One notification URL: the URL itself (a secret: never logged nor shown), how it is shown
+    (scheme, host and port only) and every other part of it, masked wherever it is quoted."""
 
     url: str = field(repr=False)
     shown: str
@@ -74,11 +79,28 @@ def parse_targets(text: str, timeout_s: float) -> list[NotifyTarget]:
                 "https://github.com/caronc/apprise/wiki for each service's URL (e.g. ntfy://ntfy.sh/<topic>, "
                 "json://host:port/path, mailto://user:password@example.org)"
             )
-        shown = str(plugin.url(privacy=True))
-        hidden = set(_URL_PARTS.split(url)) - set(_URL_PARTS.split(shown))
-        secrets = tuple(sorted((part for part in hidden if len(part) >= 3), key=len, reverse=True))
-        targets.append(NotifyTarget(url=url, shown=shown, secrets=secrets))
+        shown = shown_form(str(plugin.url(privacy=True)))
+        targets.append(NotifyTarget(url=url, shown=shown, secrets=_secrets_of(url, shown)))
     return targets
+
+
+def shown_form(private_url: str) -> str:
+    """``scheme://host:port`` of an Apprise URL's privacy form: no user, password, path or arguments
+    (Apprise's privacy form keeps ``+Header=``, ``-param=``, ``:field=`` values and path tokens in
+    clear), and its host as that form gives it (Apprise shortens a host that is a token)."""
+    scheme, _, rest = private_url.partition("://")
+    netloc = re.split(r"[/?#]", rest, maxsplit=1)[0].rpartition("@")[2]
+    return f"{scheme}://{netloc}"
+
+
+def _secrets_of(url: str, shown: str) -> tuple[str, ...]:
+    """Every part of ``url`` not in its shown form, as given and percent-decoded (how a plugin may
+    quote it), the whole URL first; the longest first, so that no part of one is left in clear."""
+    forms = {url, unquote(url), unquote_plus(url)}
+    parts = {part for form in forms for part in _URL_PARTS.split(form)}
+    parts |= {unquote(part) for part in parts} | {unquote_plus(part) for part in parts}
+    hidden = {part for part in forms | parts if len(part) >= 3 and part not in shown}
+    return tuple(sorted(hidden, key=len, reverse=True))
 
 
 @dataclass(frozen=True)
@@ -331,38 +353,60 @@ def _first(lines: list[str]) -> str:
 
 
 class _AppriseLogs(logging.Filter):
-    """Apprise's records while this module sends: what each sending thread is warned of goes to that
-    thread's list (for the caller to log once, masked), and none of them, payloads and URLs among
-    them, reaches the service's log meanwhile. One filter for all threads: a logger stops at the
-    first filter that refuses a record, so one per thread would take the others' records."""
+    """Apprise's records while this module sends: what a sending is warned of goes to its list (for
+    the caller to log once, masked), and none of them, payloads and URLs among them, reaches the
+    service's log meanwhile. A sending's list is a context variable: Apprise runs a service's call
+    on a pool thread of its own, with a copy of the caller's context."""
 
     def __init__(self) -> None:
         super().__init__()
-        self.lists: dict[int, list[str]] = {}
+        self.active = 0  # sendings under way, on any thread
         self.lock = threading.Lock()
 
     def filter(self, record: logging.LogRecord) -> bool:
-        with self.lock:
-            if not self.lists:
-                return True
-            said = self.lists.get(record.thread or 0)
-        if said is not None and record.levelno >= logging.WARNING:
+        said = _SAID.get()
+        if said is None:
+            with self.lock:
+                return self.active == 0
+        if record.levelno >= logging.WARNING:
             said.append(record.getMessage())
         return False
 
 
+class _SendingLogs(logging.Filter):
+    """The HTTP library's records made for a sending, kept out of the log: urllib3 logs each
+    request's path and query (a URL's secrets) at DEBUG. Others' records pass."""
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        return _SAID.get() is None
+
+
+_SAID: contextvars.ContextVar[list[str] | None] = contextvars.ContextVar("scrapelab_notify_said", default=None)
 _APPRISE_LOGS = _AppriseLogs()
 logging.getLogger("apprise").addFilter(_APPRISE_LOGS)
+# A logger's filters see only the records made on that logger itself, not its children's: by name.
+_HTTP_LOGGERS = (
+    "urllib3.connectionpool",
+    "urllib3.connection",
+    "urllib3.response",
+    "urllib3.poolmanager",
+    "urllib3.util.retry",
+)
+for _name in _HTTP_LOGGERS:
+    logging.getLogger(_name).addFilter(_SendingLogs())
 
 
 @contextlib.contextmanager
 def _apprise_quiet() -> Iterator[list[str]]:
-    """What Apprise warns this thread of meanwhile; its records kept out of the log."""
+    """What Apprise warns of meanwhile (on this thread, or on its own for this call); its records,
+    and the HTTP library's, kept out of the log."""
     said: list[str] = []
+    token = _SAID.set(said)
     with _APPRISE_LOGS.lock:
-        _APPRISE_LOGS.lists[threading.get_ident()] = said
+        _APPRISE_LOGS.active += 1
     try:
         yield said
     finally:
         with _APPRISE_LOGS.lock:
-            _APPRISE_LOGS.lists.pop(threading.get_ident(), None)
+            _APPRISE_LOGS.active -= 1
+        _SAID.reset(token)

@@ -7,10 +7,13 @@ YAML or JSON file. Either holds a list of entries, or a mapping with the list un
     robots:
       - name: panda-1
         kind: franka
-        address: 172.16.0.2        # the robot's control box (FCI); port: 1337 (libfranka's) unless given
+        address: 172.16.0.2        # the robot's control box (FCI)
+        port: 1337                  # only where GET /api/robots probes it (libfranka's, the default)
         config: {...}               # the driver's own settings, validated by its FrankaConfig
 
 A robot drives one job at a time (server/jobs/leases.py); the simulation, one per job, any number.
+The driver always connects to libfranka's port 1337, whatever ``port`` says, so an address is one
+arm: two entries for one address are refused, whatever their ports.
 """
 
 from __future__ import annotations
@@ -44,7 +47,14 @@ class RobotEntry(BaseModel):
     name: Annotated[str, Field(pattern=ROBOT_NAME, description="How jobs name it: lower case, digits, - and _.")]
     kind: Literal["franka"]
     address: Annotated[str, Field(min_length=1, max_length=253, description="Host name or IP of its control box.")]
-    port: Annotated[int, Field(ge=1, le=65_535, description="libfranka's command port.")] = FRANKA_COMMAND_PORT
+    port: Annotated[
+        int,
+        Field(
+            ge=1,
+            le=65_535,
+            description="Where GET /api/robots probes it; the driver always connects to libfranka's 1337.",
+        ),
+    ] = FRANKA_COMMAND_PORT
     config: dict[str, Any] = Field(default_factory=dict, description="The driver's settings (FrankaConfig).")
 
     @field_validator("name")
@@ -57,10 +67,11 @@ class RobotEntry(BaseModel):
     @field_validator("address")
     @classmethod
     def _a_host(cls, value: str) -> str:
+        value = value.strip()  # a stray space in a YAML file is a slip, not another host
         try:
             ip = ipaddress.ip_address(value)
         except ValueError:
-            if not all(_HOST_LABEL.match(label) for label in value.split(".")):
+            if not all(_HOST_LABEL.fullmatch(label) for label in value.split(".")):
                 raise ValueError(
                     f"{value!r} is not a host name or an IP address (give the port as port:, no scheme or path)"
                 ) from None
@@ -191,19 +202,36 @@ def _problems(err: ValidationError, prefix: str = "") -> str:
     return "; ".join(parts)
 
 
+def arm_of(address: str) -> str:
+    """The physical arm an address names: an IP in its canonical form (an IPv4-mapped IPv6 one as
+    IPv4), a host name in lower case, surrounding whitespace dropped."""
+    text = address.strip()
+    try:
+        ip = ipaddress.ip_address(text)
+    except ValueError:
+        return text.lower()
+    mapped = getattr(ip, "ipv4_mapped", None)
+    return str(mapped or ip)
+
+
 def _refuse_duplicates(robots: list[Robot], where: str) -> None:
     names: dict[str, int] = {}
-    places: dict[tuple[str, int | None], str] = {}
+    arms: dict[str, Robot] = {}
     for robot in robots:
         names[robot.name] = names.get(robot.name, 0) + 1
-        place = (robot.address or "", robot.port)
-        if place in places:
-            # Two names for one arm would let two jobs drive it at once.
+        if robot.address is None:
+            continue  # a simulation: nothing physical to share
+        arm = arm_of(robot.address)
+        other = arms.get(arm)
+        if other is not None and other.name != robot.name:
+            # The driver connects to libfranka's port 1337 whatever ``port`` says: two names for one
+            # arm would let two jobs drive it at once.
             raise ValueError(
-                f"{where}: robots {places[place]!r} and {robot.name!r} are both at {robot.address}:{robot.port}: "
-                "one robot, one entry"
+                f"{where}: robots {other.name!r} and {robot.name!r} are one arm, at {arm} (the driver always "
+                f"connects to libfranka's port {FRANKA_COMMAND_PORT}; port is only where GET /api/robots probes "
+                "it): give each arm one entry"
             )
-        places[place] = robot.name
+        arms.setdefault(arm, robot)
     twice = sorted(name for name, count in names.items() if count > 1)
     if twice:
         raise ValueError(f"{where}: robot names {twice} are given more than once: give each robot one entry")

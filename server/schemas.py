@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import unicodedata
 from datetime import datetime
 from typing import Annotated, Any, Literal
 
@@ -52,8 +53,13 @@ class _JobDetails(BaseModel):
     @field_validator("name", "sample")
     @classmethod
     def _one_line(cls, value: str | None) -> str | None:
-        if value is not None and any(ord(char) < 32 or ord(char) == 127 for char in value):
-            raise ValueError("must be one line: no line breaks, tabs or other control characters")
+        # Control characters (Cc: \n, \r, \t, U+0085 among them) and line and paragraph separators
+        # (Zl U+2028, Zp U+2029): each breaks a line somewhere the field is shown.
+        if value is not None and any(unicodedata.category(char) in ("Cc", "Zl", "Zp") for char in value):
+            raise ValueError(
+                "must be one line: no line breaks (\\n, \\r, U+0085, U+2028, U+2029), tabs or other control "
+                "characters; put several lines in the notes"
+            )
         return value
 
     @field_validator("notes")
@@ -228,7 +234,9 @@ class NotificationsHealth(BaseModel):
     """The notifications of SCRAPELAB_NOTIFY_URLS since the service started."""
 
     configured: int = Field(description="How many notification URLs are set (0: none are sent).")
-    targets: list[str] = Field(default_factory=list, description="The URLs, their secrets masked.")
+    targets: list[str] = Field(
+        default_factory=list, description="Each URL as scheme://host:port only: nothing else of it."
+    )
     sent: int = Field(description="Messages delivered (one per URL and run that needed attention or failed).")
     failed: int = Field(description="Messages given up after every try, or dropped because the queue was full.")
     pending: int = Field(description="Messages waiting to be sent or retried.")

@@ -1,7 +1,9 @@
 """Error responses that are always valid JSON and say what to do next.
 
-- 422: the validation errors, with what JSON cannot hold (NaN, Infinity) rendered as strings and
-  long inputs left out, so that a bad request is never answered by a 500 or echoed back in full;
+- 422: the validation errors, with what JSON cannot hold (NaN, Infinity) rendered as strings, what
+  UTF-8 cannot hold (a lone UTF-16 surrogate, which a JSON body may carry as ``"\\ud800"``) written
+  as its escape, and long inputs left out, so that a bad request is never answered by a 500 or
+  echoed back in full;
 - 413: a request body over ``MAX_BODY_BYTES``, refused before it is parsed;
 - 507 / 503: the data directory or the database cannot take a job (disk full, or another I/O error).
 """
@@ -46,12 +48,37 @@ def json_safe(value: Any) -> Any:
     return value
 
 
+def text_safe(value: Any) -> Any:
+    """``value`` with every lone UTF-16 surrogate in its text (keys too) written as its escape, the
+    six characters ``\\ud800``: text that UTF-8, and so a response, can hold."""
+    if isinstance(value, str):
+        try:
+            value.encode("utf-8")
+        except UnicodeEncodeError:
+            return value.encode("utf-8", "backslashreplace").decode("utf-8")
+        return value
+    if isinstance(value, dict):
+        return {text_safe(key): text_safe(item) for key, item in value.items()}
+    if isinstance(value, list | tuple):
+        return [text_safe(item) for item in value]
+    return value
+
+
+class ErrorResponse(JSONResponse):
+    """JSON that any content renders to: a lone surrogate still left is sent as its JSON escape."""
+
+    def render(self, content: Any) -> bytes:
+        text = json.dumps(content, ensure_ascii=False, allow_nan=False, indent=None, separators=(",", ":"))
+        return text.encode("utf-8", "backslashreplace")  # inside a JSON string, \udXXX is that escape
+
+
 def _is_non_finite(value: Any) -> bool:
     return isinstance(value, float) and not math.isfinite(value)
 
 
 def validation_problems(errors: Any) -> list[dict[str, Any]]:
-    """FastAPI's validation errors as a JSON-safe list: ``loc``, ``msg``, ``type``, ``ctx`` and a short ``input``."""
+    """FastAPI's validation errors as a JSON-safe list: ``loc``, ``msg``, ``type``, ``ctx`` and a short
+    ``input``, each encodable as UTF-8 whatever the request held."""
     errors = list(errors)
     problems = []
     for error in errors[:MAX_ERRORS]:
@@ -61,7 +88,13 @@ def validation_problems(errors: Any) -> list[dict[str, Any]]:
             "msg": str(error.get("msg", "")),
             "type": str(error.get("type", "value_error")),
         }
-        if _is_non_finite(raw_input) and problem["type"] != "finite_number":
+        if problem["type"] == "string_unicode":  # pydantic's "unable to parse raw data" does not say what is wrong
+            problem["msg"] = (
+                "Input should be valid Unicode text: it holds a lone UTF-16 surrogate (such as \\ud800 without "
+                "its pair), which is not a character; send the text as UTF-8, a character beyond U+FFFF as its "
+                "surrogate pair"
+            )
+        elif _is_non_finite(raw_input) and problem["type"] != "finite_number":
             # A bound (ge, le) also refuses NaN and Infinity, but "should be >= 0.006" does not say why.
             problem["msg"], problem["type"] = "Input should be a finite number", "finite_number"
         elif isinstance(error.get("ctx"), dict):  # the bound that was broken; a validator's error as its text
@@ -71,7 +104,7 @@ def validation_problems(errors: Any) -> list[dict[str, Any]]:
             shown = json_safe(jsonable_encoder(raw_input))
             if len(json.dumps(shown)) <= MAX_INPUT_CHARS:
                 problem["input"] = shown
-        problems.append(problem)
+        problems.append(text_safe(problem))
     if len(errors) > MAX_ERRORS:
         problems.append(
             {
@@ -87,7 +120,7 @@ async def request_validation_error(_request: Request, exc: Exception) -> JSONRes
     """422 with the errors; its body is valid JSON whatever the request held."""
     if not isinstance(exc, RequestValidationError):  # registered for it alone
         raise exc
-    return JSONResponse(
+    return ErrorResponse(
         {"detail": validation_problems(exc.errors())}, status_code=status.HTTP_422_UNPROCESSABLE_CONTENT
     )
 

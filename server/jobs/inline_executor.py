@@ -31,6 +31,7 @@ import itertools
 import logging
 import os
 import signal
+import sys
 import threading
 import time
 from pathlib import Path
@@ -96,8 +97,8 @@ class Killed(BaseException):
     killed process would (its ``finally`` blocks run; a process's would not).
 
     Made in the thread it is raised in, it notes that thread: a kill is raised again until the
-    job's own thread has taken it. (A thread that is being started shares its parent's ident for a
-    moment, so one raise can land in the new thread instead, or be undone for touching two.)"""
+    job's own thread has taken it, never while that thread imports a module or starts a thread
+    (``_unsafe_to_kill``)."""
 
     def __init__(self, *args: object) -> None:
         super().__init__(*args)
@@ -105,8 +106,31 @@ class Killed(BaseException):
         _took_a_kill.add(threading.get_ident())  # one call, atomic under the GIL
 
 
+def _unsafe_to_kill(ident: int) -> bool:
+    """Whether the thread ``ident`` is where an exception raised in it would do harm a process's
+    SIGKILL does not: in an import, or starting a thread. The kill waits until it is out.
+
+    .. warning:: A kill raised in an import aborts it half-way: what the module had imported stays in
+       ``sys.modules`` and the next job to import it (torch, say) meets "partially initialized
+       module". A thread being started has its parent's ident until it runs: a kill raised then can
+       land in it before it has told its parent it started, and the parent waits for that forever,
+       in native code no later kill reaches. (Once the new thread runs, the kill may land in the
+       parent while it waits: it takes it as it returns from ``start``.)
+    """
+    frame = sys._current_frames().get(ident)
+    while frame is not None:
+        if frame.f_code.co_filename.startswith("<frozen importlib"):
+            return True
+        if frame.f_code is _THREAD_START and getattr(frame.f_locals.get("self"), "_ident", 0) is None:
+            return True  # the new thread has not run yet: it may still have this thread's ident
+        frame = frame.f_back
+    return False
+
+
+_THREAD_START = threading.Thread.start.__code__
 _took_a_kill: set[int] = set()  # idents of threads a Killed was raised in, until their worker ends
 KILL_RETRY_S = 0.2
+UNSAFE_RETRY_S = 0.001
 
 
 class _JobLog(logging.Handler):
@@ -186,8 +210,12 @@ class InlineWorker:
             with self._signalling:
                 if self._ended or ident in _took_a_kill:
                     return
-                stop_signals.raise_in_thread(ident, Killed)
-            time.sleep(KILL_RETRY_S)
+                held_back = _unsafe_to_kill(ident)
+                if not held_back:
+                    stop_signals.raise_in_thread(ident, Killed)
+            # Held back, it looks again at once: a job that starts thread after thread is out of
+            # Thread.start only for moments (on a loaded machine, hardly ever at a 0.2 s look).
+            time.sleep(UNSAFE_RETRY_S if held_back else KILL_RETRY_S)
 
     def poll(self) -> ExitStatus | None:
         if self.thread.is_alive():

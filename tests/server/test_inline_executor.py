@@ -196,3 +196,53 @@ def test_a_process_that_exits_with_a_job_still_running_in_a_thread_exits_cleanly
     assert done.returncode == 0, done.stdout[-2000:] + done.stderr[-3000:]
     assert "left running:" in done.stdout
     assert "terminate called" not in done.stderr and "Fatal Python error" not in done.stderr
+
+
+def test_a_kill_waits_for_the_import_under_way_so_the_next_job_finds_the_module_whole(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A kill raised inside an import would leave the module half made in ``sys.modules``, and the
+    next job to import it (torch, say) would die of "partially initialized module"."""
+    import importlib
+    import sys
+
+    from server.jobs import inline_executor
+
+    gate = tmp_path / "gate"
+    (tmp_path / "slow_to_import.py").write_text(
+        f"import pathlib, time\nwhile not pathlib.Path({str(gate)!r}).exists():\n    time.sleep(0.01)\nWHOLE = True\n"
+    )
+    monkeypatch.syspath_prepend(str(tmp_path))
+    monkeypatch.delitem(sys.modules, "slow_to_import", raising=False)
+    deferred = []
+    seen_importing = inline_executor._unsafe_to_kill
+
+    def importing(ident: int) -> bool:
+        busy = seen_importing(ident)
+        deferred.append(busy)
+        return busy
+
+    monkeypatch.setattr(inline_executor, "_unsafe_to_kill", importing)
+    ended: list[str] = []
+
+    def job() -> None:
+        try:
+            importlib.import_module("slow_to_import")
+            while True:  # the job goes on after its import: the kill lands here
+                time.sleep(0.01)
+        except inline_executor.Killed:
+            ended.append("killed")
+
+    worker = inline_executor.InlineWorker(tmp_path, "inline:test")
+    worker.thread = threading.Thread(target=job, daemon=True)
+    worker.thread.start()
+    ident = worker.thread.ident
+    assert ident is not None
+    wait_for(lambda: seen_importing(ident), what="the job to be importing")
+    worker.send_signal(signal.SIGKILL)
+    wait_for(lambda: deferred.count(True) >= 2, what="the kill to be held back during the import")
+    gate.touch()
+    worker.thread.join(timeout=30)
+    assert ended == ["killed"]  # killed all the same, once the import was done
+    assert sys.modules["slow_to_import"].WHOLE is True
+    monkeypatch.delitem(sys.modules, "slow_to_import")

@@ -72,6 +72,13 @@ def test_a_job_keeps_its_name_sample_and_notes_in_its_record_and_the_list(api: A
         ({"sample": "s" * 65}, "sample", "at most 64 characters"),
         ({"notes": "n" * 4001}, "notes", "at most 4000 characters"),
         ({"name": "two\nlines"}, "name", "one line"),
+        ({"name": "two\u2028lines"}, "name", "one line"),  # LINE SEPARATOR
+        ({"name": "two\u2029paragraphs"}, "name", "one line"),  # PARAGRAPH SEPARATOR
+        ({"name": "next\x85line"}, "name", "U+0085"),  # NEXT LINE, a C1 control
+        ({"name": "form\x0cfeed"}, "name", "one line"),
+        ({"sample": "V\u2028-12"}, "sample", "one line"),
+        ({"sample": "V\x85-12"}, "sample", "one line"),
+        ({"sample": "V\x9b-12"}, "sample", "control characters"),  # a C1 control (CSI)
         ({"sample": 12}, "sample", "valid string"),
     ],
 )
@@ -82,6 +89,18 @@ def test_details_too_long_or_malformed_are_refused_at_their_field(
     assert response.status_code == 422, response.text
     problems = response.json()["detail"]
     assert any(p["loc"][-1] == field and says in p["msg"] for p in problems), problems
+
+
+@pytest.mark.parametrize(("field", "value"), [("name", "vial 12\u2028retry"), ("sample", "V-12\x85")])
+def test_a_line_or_paragraph_separator_cannot_be_patched_into_a_one_line_field(
+    api: Api, field: str, value: str
+) -> None:
+    job = submit(api, name="one line", sample="V-1").json()
+    response = api.client.patch(f"/api/jobs/{job['id']}", json={field: f"{value} again"}, headers=auth("operator"))
+    assert response.status_code == 422, response.text
+    assert any(p["loc"][-1] == field and "must be one line" in p["msg"] for p in response.json()["detail"])
+    assert (api.job(job["id"])["name"], api.job(job["id"])["sample"]) == ("one line", "V-1")
+    done_with(api, job)
 
 
 def test_operators_change_the_details_and_each_change_is_an_event_naming_who(api: Api) -> None:

@@ -12,6 +12,7 @@ import json
 import os
 import signal
 import socket
+import subprocess
 import sys
 import time
 from collections.abc import Iterator
@@ -129,7 +130,7 @@ def stays_queued(api: Api, job_id: str, seconds: float = 1.5) -> dict[str, Any]:
         (
             '[{"name": "a", "kind": "franka", "address": "10.0.0.2"}, {"name": "b", "kind": "franka", '
             '"address": "10.0.0.2"}]',
-            ["'a' and 'b'", "10.0.0.2:1337", "one robot, one entry"],
+            ["'a' and 'b'", "one arm, at 10.0.0.2", "give each arm one entry"],
         ),
         (
             '[{"name": "a", "kind": "franka", "address": "10.0.0.2"}, {"name": "a", "kind": "franka", '
@@ -146,6 +147,60 @@ def test_unsafe_or_unknown_robots_are_refused_at_start_up(tmp_path: Path, robots
         Settings(data_dir=tmp_path, robots=robots)
     text = str(refused.value)
     assert "SCRAPELAB_ROBOTS" in text and all(part in text for part in says), text
+
+
+@pytest.mark.parametrize(
+    ("first", "second"),
+    [
+        ({"address": "127.0.0.1", "port": 1337}, {"address": "127.0.0.1", "port": 1338}),  # the probe's port only
+        ({"address": "127.0.0.1"}, {"address": " 127.0.0.1 "}),
+        ({"address": "Rig.Lab.example"}, {"address": "rig.lab.example", "port": 2000}),
+        ({"address": "::ffff:10.0.0.2"}, {"address": "10.0.0.2"}),
+    ],
+)
+def test_one_arm_under_two_names_is_refused_at_start_up(
+    tmp_path: Path, first: dict[str, Any], second: dict[str, Any]
+) -> None:
+    """The driver connects to libfranka's port 1337 whatever ``port`` says: an address is one arm, and
+    two entries for it would let two jobs drive it at once."""
+    robots = json.dumps([{"name": "rig", "kind": "franka", **first}, {"name": "rig-alias", "kind": "franka", **second}])
+    with pytest.raises(ValidationError) as refused:
+        Settings(data_dir=tmp_path, robots=robots)
+    text = str(refused.value)
+    assert "'rig' and 'rig-alias' are one arm" in text and "give each arm one entry" in text, text
+    assert "port is only where GET /api/robots probes it" in text, text
+
+
+def test_a_service_with_one_arm_under_two_names_does_not_start(tmp_path: Path) -> None:
+    robots = tmp_path / "robots.yml"
+    robots.write_text(
+        yaml.safe_dump(
+            [
+                {"name": "rig", "kind": "franka", "address": "127.0.0.1", "port": 1337},
+                {"name": "rig-alias", "kind": "franka", "address": "127.0.0.1", "port": 1338},
+            ]
+        )
+    )
+    result = subprocess.run(
+        [str(Path(sys.executable).with_name("scrapelab")), "serve"],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        env={"PATH": "/usr/bin:/bin", "SCRAPELAB_DATA_DIR": str(tmp_path / "data"), "SCRAPELAB_ROBOTS": str(robots)},
+    )
+    assert result.returncode == 2, result.stderr
+    assert "'rig' and 'rig-alias' are one arm" in result.stderr and "Traceback" not in result.stderr, result.stderr
+
+
+def test_robots_at_different_addresses_are_accepted_whatever_their_ports(tmp_path: Path) -> None:
+    robots = json.dumps(
+        [
+            {"name": "panda-1", "kind": "franka", "address": "10.0.0.2"},
+            {"name": "panda-2", "kind": "franka", "address": "10.0.0.3"},
+        ]
+    )
+    registry = Settings(data_dir=tmp_path, robots=robots).robot_registry
+    assert [robot.name for robot in registry] == ["sim", "panda-1", "panda-2"]
 
 
 def test_a_robots_config_is_never_quoted_in_an_error(tmp_path: Path) -> None:

@@ -4,10 +4,15 @@ from __future__ import annotations
 
 import json
 import time
+import unicodedata
 from typing import Any
 
 import pytest
+from hypothesis import HealthCheck, assume, given
+from hypothesis import settings as hypothesis_settings
+from hypothesis import strategies as st
 
+from server.api.errors import ErrorResponse, validation_problems
 from server.jobs.params import TrainParams
 from tests.server.conftest import SMALL_SCRAPE, Api, auth
 from workflows.training.evaluation import EvaluateParams
@@ -228,3 +233,133 @@ def test_env_kwargs_are_kept_as_parsed_not_as_sent() -> None:
     sent = {"vial": {"inner_radius": "0.0100" + "0" * 10_000}, "goal_height": (0.004, 0.006)}
     for params in (EvaluateParams(env_kwargs=sent), TrainParams(env_kwargs=sent)):
         assert params.env_kwargs == {"vial": {"inner_radius": 0.01}, "goal_height": [0.004, 0.006]}
+
+
+# -- hostile text: lone UTF-16 surrogates, control characters, line and paragraph separators ----------
+
+# What a JSON body may carry that no response can echo as it is: a lone surrogate ("\ud800", as its
+# JSON escape: UTF-8 cannot hold it), and what breaks a one-line field (Cc, Zl, Zp).
+_ANY_CHARACTER = st.characters(exclude_categories=())  # surrogates too
+_HOSTILE_CHARACTER = st.characters(categories=["Cs", "Cc", "Zl", "Zp"])
+_SURROGATE = st.characters(categories=["Cs"])
+
+
+def _hostile(bad: st.SearchStrategy[str] = _HOSTILE_CHARACTER) -> st.SearchStrategy[str]:
+    """``a...b`` with at least one character of ``bad`` inside (so that trimming cannot drop it)."""
+    piece = st.text(_ANY_CHARACTER, max_size=8)
+    return st.builds(lambda left, char, right: f"a{left}{char}{right}b", piece, bad, piece)
+
+
+def _as_received(value: Any) -> Any:
+    """What the service parses from ``value`` sent as JSON: two surrogates side by side are one character."""
+    return json.loads(json.dumps(value))
+
+
+def _breaks_a_line(text: str) -> bool:
+    return any(unicodedata.category(char) in ("Cs", "Cc", "Zl", "Zp") for char in text)
+
+
+def _has_surrogate(text: str) -> bool:
+    return any(unicodedata.category(char) == "Cs" for char in text)
+
+
+# Where the text goes: (method, body of that text, the loc part the 422 names, what it must hold).
+HOSTILE_PLACES: dict[str, tuple[str, Any, str, Any]] = {
+    "name": ("post", lambda text: {"kind": "scrape", "name": text}, "name", _breaks_a_line),
+    "sample": ("post", lambda text: {"kind": "scrape", "sample": text}, "sample", _breaks_a_line),
+    "notes": ("post", lambda text: {"kind": "scrape", "notes": text}, "notes", _has_surrogate),
+    "policy": ("post", lambda text: {"kind": "scrape", "params": {"policy": text}}, "policy", None),
+    "params key": ("post", lambda text: {"kind": "scrape", "params": {text: 1}}, "params", None),
+    "env_kwargs key": (
+        "post",
+        lambda text: {"kind": "evaluate", "params": {"env_kwargs": {text: 1}}},
+        "env_kwargs",
+        None,
+    ),
+    "kind": ("post", lambda text: {"kind": text}, "body", None),
+    "PATCH name": ("patch", lambda text: {"name": text}, "name", _breaks_a_line),
+    "PATCH notes": ("patch", lambda text: {"notes": text}, "notes", _has_surrogate),
+}
+
+
+@pytest.mark.parametrize("place", HOSTILE_PLACES.values(), ids=HOSTILE_PLACES.keys())
+def test_hostile_text_anywhere_is_a_422_that_says_what_to_change(
+    service: Api, place: tuple[str, Any, str, Any]
+) -> None:
+    """A lone surrogate, a control character or a line separator, in a value or a key, is a 422 whose
+    body is valid UTF-8 JSON naming the field, never a 500 (the handler echoed what it could not encode)."""
+    method, body_of, field, refused = place
+    url = "/api/jobs"
+    if method == "patch":
+        job = _post(service, {"kind": "scrape", "params": SMALL_SCRAPE, "name": "target"})
+        assert job.status_code == 201, job.text
+        url = f"/api/jobs/{job.json()['id']}"
+    surrogates_only = refused is _has_surrogate
+
+    @given(text=_hostile(_SURROGATE if surrogates_only else _HOSTILE_CHARACTER))
+    @hypothesis_settings(max_examples=40, deadline=None, database=None, suppress_health_check=list(HealthCheck))
+    def check(text: str) -> None:
+        if refused is not None:
+            assume(refused(_as_received(text)))
+        body = json.dumps(body_of(text)).encode()  # the JSON escape \ud800, as a client sends it
+        response = service.client.request(
+            method, url, content=body, headers={**auth("operator"), "content-type": "application/json"}
+        )
+        assert response.status_code == 422, response.text
+        problems = _strict_json(response.content.decode("utf-8"))["detail"]
+        named = [p for p in problems if field in [str(part) for part in p["loc"]]]
+        assert named and all(isinstance(p["msg"], str) and p["msg"] for p in named), problems
+        if _has_surrogate(_as_received(text)) and field not in ("body", "policy", "params", "env_kwargs"):
+            assert any("lone UTF-16 surrogate" in p["msg"] for p in named), problems
+        elif refused is _breaks_a_line and not _has_surrogate(_as_received(text)):
+            assert any("must be one line" in p["msg"] for p in named), problems
+
+    try:
+        check()
+    finally:
+        if method == "patch":
+            service.post(url.rsplit("/", 1)[1], "abort")
+    if method == "post":
+        assert _count(service) == 0  # nothing stored
+    else:
+        assert service.job(url.rsplit("/", 1)[1])["name"] == "target"  # nothing changed
+
+
+@pytest.mark.parametrize(
+    ("field", "value"),
+    [("name", "a\ud800b"), ("sample", "\udfffV-12"), ("notes", "stuck\ud83d at the bottom")],
+)
+def test_a_lone_surrogate_in_an_otherwise_valid_job_is_refused_saying_so(service: Api, field: str, value: str) -> None:
+    body = {"kind": "scrape", "params": SMALL_SCRAPE, field: value}
+    response = _post_raw(service, json.dumps(body))
+    assert response.status_code == 422, response.text
+    problem = next(p for p in _strict_json(response.text)["detail"] if p["loc"][-1] == field)
+    assert "lone UTF-16 surrogate" in problem["msg"] and "send the text as UTF-8" in problem["msg"], problem
+    assert problem["input"] == value.encode("utf-8", "backslashreplace").decode()  # shown as its escape
+    assert _count(service) == 0
+
+
+_JSONISH = st.recursive(
+    st.none() | st.booleans() | st.integers() | st.floats() | st.text(_ANY_CHARACTER, max_size=12),
+    lambda inner: st.lists(inner, max_size=4) | st.dictionaries(st.text(_ANY_CHARACTER, max_size=6), inner, max_size=4),
+    max_leaves=12,
+)
+_ERROR = st.fixed_dictionaries(
+    {
+        "loc": st.lists(st.integers() | st.text(_ANY_CHARACTER, max_size=10), max_size=4),
+        "msg": st.text(_ANY_CHARACTER, max_size=40),
+        "type": st.text(_ANY_CHARACTER, max_size=12) | st.just("string_unicode"),
+    },
+    optional={"input": _JSONISH, "ctx": st.dictionaries(st.text(_ANY_CHARACTER, max_size=6), _JSONISH, max_size=3)},
+)
+
+
+@given(errors=st.lists(_ERROR, max_size=60))
+@hypothesis_settings(max_examples=300, deadline=None, database=None)
+def test_every_422_body_is_encodable_whatever_its_errors_hold(errors: list[dict[str, Any]]) -> None:
+    """The 422 handler's inputs (each error's loc, msg, type, ctx and input) with any text in them,
+    lone surrogates and control characters included, render to strict UTF-8 JSON."""
+    body = ErrorResponse({"detail": validation_problems(errors)}, status_code=422).body
+    problems = _strict_json(bytes(body).decode("utf-8"))["detail"]
+    assert len(problems) == min(len(errors), 50) + (len(errors) > 50)
+    assert all(isinstance(p["msg"], str) and isinstance(p["loc"], list) for p in problems)
