@@ -44,10 +44,28 @@ FRANKA_CONFIG: dict[str, Any] = {"realtime": "ignore", "connect_timeout_s": 2.0,
 
 
 @pytest.fixture
-def listener() -> Iterator[int]:
+def listening() -> Iterator[socket.socket]:
     """A plain TCP listener on a free loopback port: a robot that answers, but not as libfranka."""
     with socket.create_server(("127.0.0.1", 0)) as server:
-        yield server.getsockname()[1]
+        server.setblocking(False)
+        yield server
+
+
+@pytest.fixture
+def listener(listening: socket.socket) -> int:
+    return int(listening.getsockname()[1])
+
+
+def probes_received(server: socket.socket) -> int:
+    """How many connections (the service's probes) reached ``server`` since this was last asked."""
+    count = 0
+    while True:
+        try:
+            connection, _ = server.accept()
+        except BlockingIOError:
+            return count
+        connection.close()
+        count += 1
 
 
 def robots_file(path: Path, reachable_port: int, reachable: str = "127.0.0.1") -> Path:
@@ -227,7 +245,7 @@ def test_robots_come_from_inline_json_or_a_yaml_file_with_the_drivers_defaults(t
 # -- GET /api/robots, and a job that names a robot -------------------------------------------------
 
 
-def test_robots_are_listed_with_their_states(robot_settings: Settings, listener: int) -> None:
+def test_robots_are_listed_with_their_states(robot_settings: Settings, listener: int, listening: socket.socket) -> None:
     with gated_service(robot_settings) as api:
         robots = robots_of(api)
         assert list(robots) == ["sim", "panda-1", "panda-2"]
@@ -246,9 +264,17 @@ def test_robots_are_listed_with_their_states(robot_settings: Settings, listener:
         assert robots["panda-1"]["state"] == "unreachable" and robots["panda-1"]["port"] == 1337
         assert "127.0.0.3:1337" in robots["panda-1"]["reason"]
         assert robots["panda-2"]["state"] == "idle" and robots["panda-2"]["port"] == listener
-        started = time.monotonic()
-        robots_of(api)
-        assert time.monotonic() - started < 0.5  # answered from the probes' short cache
+        assert probes_received(listening) >= 1  # the listing probed the robot
+        # Listed again within the probes' lifetime (2 s): answered from their cache, no new probe.
+        while True:
+            primed = time.monotonic()
+            robots_of(api)  # a probe, if the last one's answer has expired
+            probes_received(listening)
+            robots_of(api)
+            again = probes_received(listening)
+            if time.monotonic() - primed < 1.5:  # the machine's speed decides only whether to look again
+                break
+        assert again == 0, "a second listing probed the robot again"
         schema = api.client.get("/openapi.json").json()
         operation = schema["paths"]["/api/robots"]["get"]
         assert operation["responses"]["200"]["content"]["application/json"]["schema"]["items"]["$ref"].endswith(

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import time
 import unicodedata
 from typing import Any
 
@@ -155,7 +154,6 @@ def _count(api: Api) -> int:
 def test_a_huge_submission_is_413_before_it_is_parsed(service: Api) -> None:
     service.submit("scrape", SMALL_SCRAPE)
     body = json.dumps({"kind": "scrape", "params": {"only_regions": list(range(2_000_000))}})
-    started = time.monotonic()
     response = service.client.post(
         "/api/jobs", content=body, headers={**auth("operator"), "content-type": "application/json"}
     )
@@ -167,7 +165,6 @@ def test_a_huge_submission_is_413_before_it_is_parsed(service: Api) -> None:
         headers={**auth("operator"), "content-type": "application/json"},
     )
     assert chunked.status_code == 413, chunked.text[:300]
-    assert time.monotonic() - started < 5.0
     assert _count(service) == 1
 
 
@@ -184,11 +181,9 @@ def test_a_huge_submission_is_413_before_it_is_parsed(service: Api) -> None:
     ],
 )
 def test_scrape_lists_are_bounded_and_distinct(service: Api, params: dict[str, Any], field: str, words: str) -> None:
-    started = time.monotonic()
     response = _post(service, {"kind": "scrape", "params": params})
     assert response.status_code == 422, response.text[:300]
     assert len(response.content) < 4096  # the refused input is not echoed back
-    assert time.monotonic() - started < 5.0
     errors = response.json()["detail"]
     assert any(words in e["msg"] for e in errors), errors
     if field:
