@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import logging
 import os
+import re
 import shutil
 import threading
 import time
@@ -116,16 +117,34 @@ def read_exit(run_dir: Path) -> dict[str, Any] | None:
     return data if isinstance(data, dict) else None
 
 
+# What libraries print as they start or stop: never why a worker ended.
+LIBRARY_CHATTER = re.compile(r"^\s*(pybullet build time:|argv\[0\]=|\(viser\) |startThreads |b3Printf: )")
+DISK_FULL = re.compile(r"\[Errno 28\]|No space left on device|ENOSPC")
+
+
 def log_tail(run_dir: Path, lines: int = 1, limit: int = 300) -> str:
-    """The last ``lines`` non-blank lines of the worker's output (at most ``limit`` characters)."""
+    """The last ``lines`` non-blank lines of the worker's output (at most ``limit`` characters),
+    libraries' start-up and shut-down lines left out."""
     try:
         with open(run_dir / LOG, "rb") as handle:
             handle.seek(0, os.SEEK_END)
             handle.seek(max(0, handle.tell() - 4096))
-            found = [line for line in handle.read().decode(errors="replace").splitlines() if line.strip()]
+            text = handle.read().decode(errors="replace")
     except FileNotFoundError:
         return ""
+    found = [line for line in text.splitlines() if line.strip() and not LIBRARY_CHATTER.match(line)]
     return " | ".join(found[-lines:])[-limit:] if found else ""
+
+
+def disk_full(run_dir: Path, output: str = "") -> bool:
+    """Whether the job directory's disk is full now, or the worker's last output says it was."""
+    if DISK_FULL.search(output):
+        return True
+    try:
+        stats = os.statvfs(run_dir)
+    except OSError:
+        return False
+    return stats.f_bavail * stats.f_frsize < 1 << 20  # under 1 MiB: not even a log line fits for long
 
 
 class MessageWriter:

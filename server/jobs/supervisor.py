@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import logging
 import os
+import re
 import signal
 import threading
 import time
@@ -44,7 +45,7 @@ from sqlalchemy.exc import IntegrityError, SQLAlchemyError
 from sqlalchemy.orm import Session, sessionmaker
 from sqlalchemy.orm.exc import StaleDataError
 
-from server.jobs import leases
+from server.jobs import channel, leases
 from server.jobs.broadcast import ALL_JOBS, Broadcaster
 from server.jobs.executor import Executor, ExitStatus, WorkerHandle
 from server.jobs.lock import StoreLock
@@ -832,10 +833,7 @@ class Supervisor:
             state = JobState.failed
             reason = "the worker ended while the service was down and left no exit record (killed?)"
         else:
-            state, reason = JobState.failed, f"the worker died ({died}) without finishing"
-            tail = self._link(job).log_tail()
-            if tail:
-                reason += f"; last output: {tail}"
+            state, reason = JobState.failed, died_reason(died, self._link(job).log_tail(5), Path(job.run_dir))
         job.reset_requested_at = job.reset_requested_by = None
         transition(session, job, state, reason)
         logger.info("job %s %s: %s", job.id, state.value, reason)
@@ -925,3 +923,20 @@ def _short(err: BaseException, limit: int = 200) -> str:
 
 def _seconds_since(moment: datetime) -> float:
     return (utcnow() - moment).total_seconds()
+
+
+def died_reason(died: str, tail: str, run_dir: Path) -> str:
+    """Why a worker that left no end of its own failed, in words: its exit status, the cause where
+    it is known (a full disk), and its last lines of output."""
+    reason = f"the worker died ({died}) without finishing"
+    if channel.disk_full(run_dir, tail):
+        reason += ": the disk of its job directory is full (free some space, then run the job again)"
+    lines = [line.strip() for line in tail.split(" | ") if line.strip()]
+    # The exception it died of, where one of its last lines is one (a line cut off after it by a
+    # full disk says nothing), else its last line.
+    raised = [line for line in lines if _EXCEPTION_LINE.match(line)]
+    last = (raised or lines or [""])[-1]
+    return f"{reason}; last output: {last}" if last else reason
+
+
+_EXCEPTION_LINE = re.compile(r"^[A-Za-z_][\w.]*(Error|Exception|Exit|Interrupt|Unreachable)\b.*")

@@ -82,3 +82,30 @@ def test_heartbeat_identity_exit_record_and_output_through_the_link(tmp_path: Pa
 def test_a_command_that_cannot_be_delivered_raises(tmp_path: Path) -> None:
     with pytest.raises(OSError):
         JobDirectory(tmp_path / "gone").send_command(Command(cmd=CommandName.abort, by="olive"))
+
+
+def test_a_libraries_start_up_line_is_never_a_workers_last_output(tmp_path: Path) -> None:
+    link = JobDirectory(tmp_path)
+    (tmp_path / channel.LOG).write_text("pybullet build time: Jan 29 2025 23:17:20\n" * 2)
+    assert link.log_tail() == ""  # nothing the worker said itself
+    (tmp_path / channel.LOG).write_text(
+        "pybullet build time: Jan 29 2025 23:17:20\nValueError: bad vial\n(viser) Server stopped\n"
+    )
+    assert link.log_tail() == "ValueError: bad vial"
+
+
+def test_a_worker_that_died_of_a_full_disk_fails_saying_so(tmp_path: Path) -> None:
+    from server.jobs.supervisor import died_reason
+
+    # As a worker killed by a full disk leaves its log: the error, then a line cut off half-way.
+    (tmp_path / channel.LOG).write_text(
+        'Traceback (most recent call last):\n  File "x.py", line 1, in <module>\n'
+        "OSError: [Errno 28] No space left on device\n    re"
+    )
+    reason = died_reason("exit code 1", JobDirectory(tmp_path).log_tail(5), tmp_path)
+    assert reason.startswith("the worker died (exit code 1) without finishing: the disk of its job directory is full")
+    assert reason.endswith("last output: OSError: [Errno 28] No space left on device"), reason
+    (tmp_path / channel.LOG).write_text("pybullet build time: Jan 29 2025 23:17:20\n")
+    assert died_reason("killed by SIGKILL", JobDirectory(tmp_path).log_tail(5), tmp_path) == (
+        "the worker died (killed by SIGKILL) without finishing"
+    )
