@@ -10,6 +10,7 @@ known, and returns the job's outcome (state, reason, result).
 from __future__ import annotations
 
 import contextlib
+import logging
 import signal
 import threading
 from collections.abc import Callable, Iterator, Mapping
@@ -22,6 +23,8 @@ from workflows.files import JsonLinesTail
 from workflows.messages import CommandName, Message, MetricsMessage, ProgressMessage, ResultMessage, to_wire
 from workflows.protocols import CommandQueue, CommandSource, Sink
 from workflows.stop_signals import on_stop_signal
+
+logger = logging.getLogger(__name__)
 
 if TYPE_CHECKING:
     from workflows.training.evaluation import EpisodeObserver, ObserveEvaluation
@@ -70,7 +73,14 @@ def run_scrape_job(
             compact = {k: v for k, v in summary.items() if k not in ("per_pass", "events", "params")}
             outcome = {"state": summary["state"], "reason": summary["reason"], "result": compact}
             telemetry(ResultMessage(state=summary["state"], reason=summary["reason"], summary=compact))
-            telemetry.finish_recording()  # a job reported done has its recording.rrd complete
+            try:
+                telemetry.finish_recording()  # a job reported done has its recording.rrd complete
+            except RuntimeError as err:
+                if outcome["state"] != "aborted":
+                    raise
+                # Stopped as the operator asked, whatever became of its recorder: the service
+                # rebuilds the recording from the run's messages, as for a killed run.
+                logger.warning("job %s: %s; it is rebuilt from the run's messages", run_dir.name, err)
             report(outcome)  # the run's end is known now; closing its live views below takes seconds
     except Exception as err:
         # An abort that arrived while the run was starting (the escalation's SIGTERM reaches the

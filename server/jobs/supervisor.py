@@ -823,6 +823,8 @@ class Supervisor:
         died = status.describe() if status is not None else "exit status unknown"
         if record is not None:
             state, reason = JobState(record["state"]), str(record["reason"])
+            if state is JobState.aborted and job.abort_requested_by is not None:
+                reason = operators_abort(reason, job.abort_requested_by)
             if record.get("result") is not None:
                 job.result = record["result"]
         elif job.id in self._hung:
@@ -940,3 +942,12 @@ def died_reason(died: str, tail: str, run_dir: Path) -> str:
 
 
 _EXCEPTION_LINE = re.compile(r"^[A-Za-z_][\w.]*(Error|Exception|Exit|Interrupt|Unreachable)\b.*")
+
+
+_BY_SIGNAL = re.compile(r"\baborted by signal (SIG[A-Z]+)")
+
+
+def operators_abort(reason: str, by: str) -> str:
+    """A run's own "aborted by signal SIGTERM", where that signal was this supervisor's escalation
+    of an operator's abort: the operator is who aborted it (the run had not read the command yet)."""
+    return _BY_SIGNAL.sub(lambda found: f"aborted by {by} (its worker was sent {found.group(1)})", reason, count=1)

@@ -246,3 +246,31 @@ def test_a_kill_waits_for_the_import_under_way_so_the_next_job_finds_the_module_
     assert ended == ["killed"]  # killed all the same, once the import was done
     assert sys.modules["slow_to_import"].WHOLE is True
     monkeypatch.delitem(sys.modules, "slow_to_import")
+
+
+LISTENING = threading.Event()
+
+
+def stopped_by_its_signal_runner(run_dir: Path, params: dict[str, Any], sink: Any, commands: Any, report: Any) -> Any:
+    """A job that never reads its commands and stops on SIGTERM, saying so as a run does."""
+    stopped = threading.Event()
+    stop_signals.on_stop_signal(lambda _signum, _frame: stopped.set())
+    LISTENING.set()
+    while not stopped.wait(0.01):
+        pass
+    return {"state": "aborted", "reason": "aborted by signal SIGTERM", "result": None}
+
+
+def test_a_run_stopped_by_the_escalation_of_an_abort_names_the_operator(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The run heard only the SIGTERM that escalated the operator's abort: its end names the operator
+    who aborted it, not the signal."""
+    monkeypatch.setitem(jobs.RUNNERS, "evaluate", stopped_by_its_signal_runner)
+    settings = make_settings(tmp_path / "data", abort_grace_s=0.5, kill_grace_s=30.0)
+    with running_service(settings) as api:
+        job = api.submit("evaluate", {"episodes": 1})
+        assert LISTENING.wait(60), "the job never began"  # its handler is set: SIGTERM stops it in order
+        assert api.post(job["id"], "abort").status_code == 200
+        done = api.wait(job["id"], "aborted", timeout=60)
+    assert done["exit_reason"] == "aborted by olive (its worker was sent SIGTERM)", done["exit_reason"]

@@ -195,3 +195,21 @@ def test_when_the_run_s_process_is_killed_the_child_completes_the_recording(tmp_
         [RERUN_BINARY, "rrd", "verify", path], env=rerun_env(tmp_path), capture_output=True, text=True, timeout=120
     )
     assert verified.returncode == 0, verified.stderr
+
+
+def test_a_sigterm_while_the_recorder_still_starts_does_not_kill_it(tmp_path):
+    """An abort during a worker's start: the escalation's SIGTERM to the job's process group can
+    reach the recorder before its interpreter has set anything. Held stopped from its birth (as a
+    loaded machine may hold it), it is sent SIGTERM and SIGINT, then let go: it records the run."""
+    params = tiny_params()
+    path = tmp_path / "recording.rrd"
+    recorder = SubprocessConsumer(RECORDER, path, scene=tiny_scene(), wait=False)
+    os.kill(recorder.process.pid, signal.SIGSTOP)
+    os.kill(recorder.process.pid, signal.SIGTERM)
+    os.kill(recorder.process.pid, signal.SIGINT)
+    os.kill(recorder.process.pid, signal.SIGCONT)
+    summary = run_scrape(params, telemetry=recorder.sink)
+    recorder.close()
+    assert recorder.process.returncode == 0, recorder.process.returncode
+    assert recorder.error is None
+    assert temporal_rows(path)[paths.FORCE] == summary["control_steps"]

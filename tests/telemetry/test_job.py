@@ -9,6 +9,8 @@ import sys
 import time
 from pathlib import Path
 
+import pytest
+
 from tests.telemetry.conftest import column, temporal_rows, tiny_params, tiny_scene
 from workflows.scraping.runner import run_scrape
 from workflows.telemetry import job
@@ -81,3 +83,30 @@ def test_importing_a_job_s_telemetry_loads_neither_rerun_nor_viser():
     )
     loaded = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, timeout=120)
     assert json.loads(loaded.stdout) == []
+
+
+def test_a_run_aborted_by_its_operator_ends_aborted_whatever_became_of_its_recorder(tmp_path: Path) -> None:
+    """The recorder could not write (here: its path is a directory; under load, it was a recorder
+    killed as it started): the run still ends as the operator asked, and reports it; the service
+    rebuilds the recording from the run's messages."""
+    from workflows.jobs import run_scrape_job
+    from workflows.protocols import CommandQueue
+
+    (tmp_path / job.RECORDING).mkdir()
+    commands = CommandQueue()
+    commands.put("abort", by="olive")
+    reported: list[dict[str, object]] = []
+    outcome = run_scrape_job(
+        tmp_path, tiny_params().model_dump(mode="json"), lambda _msg: None, commands, reported.append
+    )
+    assert outcome["state"] == "aborted" and outcome["reason"] == "aborted by olive", outcome
+    assert [r["state"] for r in reported] == ["aborted"]
+
+
+def test_a_finished_run_whose_recording_could_not_be_written_fails_saying_so(tmp_path: Path) -> None:
+    from workflows.jobs import run_scrape_job
+    from workflows.protocols import CommandQueue
+
+    (tmp_path / job.RECORDING).mkdir()
+    with pytest.raises(RuntimeError, match="the run's recording could not be written"):
+        run_scrape_job(tmp_path, tiny_params().model_dump(mode="json"), lambda _msg: None, CommandQueue(), print)

@@ -129,16 +129,21 @@ def _describe(consumer: BackgroundConsumer) -> dict[str, Any]:
     return info
 
 
+_RUN_SIGNALS = {signal.SIGTERM, signal.SIGINT}  # the run's to take, never its telemetry's
+
+
 def host(data_fd: int, reply_fd: int) -> None:
     """The child's side: build the consumer the first frame names, feed it every batch that follows.
 
-    It ignores SIGTERM and SIGINT: they are for the run (a supervisor's escalation of an abort is
-    sent to the job's whole process group, a Ctrl-C to the terminal's), which then stops and closes
-    its telemetry in order, so that the recording of a stopped run is complete. It ends when the
+    It ignores SIGTERM and SIGINT, from birth (its parent starts it with them blocked): they are for
+    the run (a supervisor's escalation of an abort is sent to the job's whole process group, a
+    Ctrl-C to the terminal's), which then stops and closes its telemetry in order, so that the
+    recording of a stopped run is complete. It ends when the
     run closes it or its pipe ends (the run's process has gone, even by SIGKILL); SIGKILL ends it.
     """
     signal.signal(signal.SIGTERM, signal.SIG_IGN)
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.pthread_sigmask(signal.SIG_UNBLOCK, _RUN_SIGNALS)  # blocked from birth: what came is dropped
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
     # Below the run it watches: where they compete for a core, the robot's control loop goes first.
     with contextlib.suppress(OSError):
@@ -217,6 +222,12 @@ class SubprocessConsumer:
         data_out, self._fd = os.pipe()
         reply_fd, reply_in = os.pipe()
         env = {**os.environ, "PYTHONPATH": os.pathsep.join(filter(None, [_PACKAGE_ROOT, os.environ.get("PYTHONPATH")]))}
+        # Born with SIGTERM and SIGINT blocked (a signal mask survives fork and exec): an abort's
+        # SIGTERM to the job's process group while the child still starts stays pending, and is
+        # dropped once it ignores them (``host``), instead of killing the run's recorder.
+        # Blocked in this thread for the moment of the fork only: one sent to the run meanwhile
+        # is delivered as it is unblocked.
+        blocked = signal.pthread_sigmask(signal.SIG_BLOCK, _RUN_SIGNALS)
         try:
             self.process = subprocess.Popen(
                 [sys.executable, "-c", _CHILD, str(data_out), str(reply_in)],
@@ -225,6 +236,7 @@ class SubprocessConsumer:
                 env=env,
             )
         finally:
+            signal.pthread_sigmask(signal.SIG_SETMASK, blocked)
             os.close(data_out)
             os.close(reply_in)
         self._reply = open(reply_fd, "rb", buffering=0)  # noqa: SIM115 (open as long as the child)
