@@ -256,6 +256,8 @@ class Health(BaseModel):
     )
     supervisor_holder: str | None = Field(default=None, description="For a standby: who supervises the store.")
     rerun_viewer: Literal["up", "down", "off"] = Field(description="The live Rerun viewer this service runs.")
+    replays: int = Field(default=0, description="3D replays of finished runs running now (a process each).")
+    max_replays: int = Field(default=4, description="How many may run at once (SCRAPELAB_MAX_REPLAYS).")
     notifications: NotificationsHealth | None = None
     problems: list[str] = Field(default_factory=list, description="What is wrong, in words, with what to do.")
 

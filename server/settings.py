@@ -82,6 +82,15 @@ class Settings(BaseSettings):
     replay_idle_s: Annotated[
         float, Field(gt=0, le=7 * 86_400, description="A 3D replay's process ends after this long without a viewer.")
     ] = 600.0
+    max_replays: Annotated[
+        int,
+        Field(
+            ge=1,
+            le=64,
+            description="How many 3D replays (a process of a few hundred MB each) may run at once; beyond, "
+            "opening another is refused (503) until one ends.",
+        ),
+    ] = 4
     # Where workers run (server/jobs/executor.py): this machine's processes, or a Ray cluster's nodes.
     executor: Literal["local", "ray", "inline"] = Field(
         default="local",

@@ -108,3 +108,26 @@ def test_an_unwatched_replay_ends_a_watched_one_stays_and_it_starts_again_on_dem
     assert again.pid != first.pid and again.alive()
     assert list(records.glob(f"replay-{job['id']}.*.json"))
     wait_for(lambda: not again.alive(), IDLE_S + 30, "the second replay to end when unwatched too")
+
+
+def test_replays_are_bounded_the_one_too_many_is_refused_saying_why_and_health_counts_them(tmp_path: Path) -> None:
+    """A replay is a process of a few hundred MB: an anonymous page of GETs must not start one per
+    run. Beyond SCRAPELAB_MAX_REPLAYS, 503 says how many run and what to do; once one has ended
+    (unwatched), the next starts."""
+    settings = make_settings(tmp_path / "data", replay_idle_s=IDLE_S, max_replays=1)
+    try:
+        with running_service(settings) as api:
+            first, second = (api.wait(api.submit("scrape", SMALL_SCRAPE)["id"], "succeeded") for _ in range(2))
+            replay_port(api, first["id"])
+            health = api.client.get("/api/health").json()
+            assert (health["replays"], health["max_replays"]) == (1, 1)
+            refused = api.client.get(f"/api/jobs/{second['id']}/viser", follow_redirects=False)
+            assert refused.status_code == 503, refused.text
+            assert "1 3D replays are running" in refused.json()["detail"]
+            assert "SCRAPELAB_MAX_REPLAYS=1" in refused.json()["detail"]
+            assert api.client.get("/api/health").json()["replays"] == 1  # nothing started for it
+            # Unwatched, the first ends by itself: then the second may start.
+            wait_for(lambda: api.client.get("/api/health").json()["replays"] == 0, IDLE_S + 30, "the first to end")
+            replay_port(api, second["id"])
+    finally:
+        kill_leftover_workers(settings)

@@ -32,6 +32,8 @@ async def health(request: Request, settings: SettingsDep, supervisor: Supervisor
         supervisor=state.role,  # type: ignore[arg-type]
         supervisor_holder=state.holder,
         rerun_viewer=viewer["rerun"],
+        replays=len(request.app.state.viewers.replays),
+        max_replays=settings.max_replays,
         notifications=NotificationsHealth.model_validate(notifier.status()),
         problems=problems,
     )

@@ -311,7 +311,10 @@ def download_recording(session: SessionDep, _: ViewerDep, job_id: str) -> FileRe
     responses={**NOT_FOUND, **CONFLICT},
 )
 def open_viser(request: Request, session: SessionDep, _: ViewerDep, job_id: str) -> RedirectResponse:
-    """To the 3D view of a scraping run: live while it runs, a replay (started now) once it has ended."""
+    """To the 3D view of a scraping run: live while it runs, a replay (started now) once it has ended.
+
+    A replay is a process of its own: at most ``SCRAPELAB_MAX_REPLAYS`` run at once (503 beyond,
+    saying so)."""
     job = get_job(session, job_id)
     viewers = request.app.state.viewers
     host = viewers.public_host
