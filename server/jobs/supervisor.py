@@ -40,7 +40,7 @@ from datetime import datetime
 from pathlib import Path
 from typing import Any
 
-from sqlalchemy import select
+from sqlalchemy import event, select
 from sqlalchemy.exc import IntegrityError, SQLAlchemyError
 from sqlalchemy.orm import Session, sessionmaker
 from sqlalchemy.orm.exc import StaleDataError
@@ -67,6 +67,17 @@ from workflows.messages import (
 )
 
 logger = logging.getLogger("scrapelab.supervisor")
+_ENDS = "scrapelab.job_ends"  # a session's jobs ended in its transaction: (id, state, reason)
+
+
+def _log_committed_ends(session: Session) -> None:
+    for job_id, state, reason in session.info.pop(_ENDS, ()):
+        logger.info("job %s %s: %s", job_id, state, reason)
+
+
+def _forget_ends(session: Session) -> None:
+    session.info.pop(_ENDS, None)
+
 
 ABORT_NONE, ABORT_ASKED, ABORT_TERM, ABORT_KILL = 0, 1, 2, 3
 PROGRESS_WRITE_PERIOD_S = 1.0
@@ -147,6 +158,11 @@ class Supervisor:
         self.check_recording = check_recording  # a finished job's recording, repaired if cut: a note, or None
         self.settings = settings
         self.sessions = sessions
+        # A job's end is logged once, when the transaction that records it commits (a store that
+        # refuses writes makes the round try again: it is not logged each time).
+        if not event.contains(sessions, "after_commit", _log_committed_ends):  # a supervisor made again
+            event.listen(sessions, "after_commit", _log_committed_ends)
+            event.listen(sessions, "after_rollback", _forget_ends)
         self.executor = executor
         self.broadcaster = broadcaster
         self.snapshot = snapshot
@@ -838,7 +854,7 @@ class Supervisor:
             state, reason = JobState.failed, died_reason(died, self._link(job).log_tail(5), Path(job.run_dir))
         job.reset_requested_at = job.reset_requested_by = None
         transition(session, job, state, reason)
-        logger.info("job %s %s: %s", job.id, state.value, reason)
+        session.info.setdefault(_ENDS, []).append((job.id, state.value, reason))  # logged once committed
 
     def _check_recording(self, job: Job) -> None:
         """The worker is gone: a recording it could not close is repaired, or said to be partial."""

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import contextlib
 import json
+import logging
 import os
 import signal
 import subprocess
@@ -136,7 +137,10 @@ class FlakyCommits:
         return session
 
 
-def test_commits_that_fail_are_retried_and_the_worker_record_stays_the_truth(settings: Settings) -> None:
+def test_commits_that_fail_are_retried_and_the_worker_record_stays_the_truth(
+    settings: Settings, caplog: pytest.LogCaptureFixture
+) -> None:
+    caplog.set_level(logging.INFO, logger="scrapelab.supervisor")
     with running_service(settings) as api:
         supervisor = api.client.app.state.supervisor  # type: ignore[attr-defined]
         flaky = FlakyCommits(supervisor.sessions)
@@ -157,6 +161,9 @@ def test_commits_that_fail_are_retried_and_the_worker_record_stays_the_truth(set
         events = api.events(job["id"])
         assert _ends(events) == ["succeeded"] and _kinds(events).count("worker_exited") == 1
         assert api.client.get("/api/health").json()["status"] == "ok"
+    # Its end was logged once: when it was recorded, not at each round the store refused.
+    ends = [r.getMessage() for r in caplog.records if r.getMessage().startswith(f"job {job['id']} succeeded")]
+    assert len(ends) == 1, ends
 
 
 def worker_alive(job: dict[str, Any], settings: Settings) -> bool:
