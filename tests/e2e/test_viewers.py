@@ -208,6 +208,10 @@ def test_the_viewers_load_on_demand_and_never_trap_the_keyboard(
         assert _tab_to(page, "reset") and _tab_to(page, "abort"), "Reset or Abort cannot be reached by keyboard"
 
         page.get_by_test_id("show-viewers").click()
+        # The pointer comes to rest over the viewer, clicking nothing (as when a live page moves
+        # the frame under it): that is no reason to let the viewer take the keyboard.
+        box = page.get_by_test_id("iframe-rerun").bounding_box()
+        page.mouse.move(box["x"] + box["width"] / 2, box["y"] + box["height"] / 2)
         frame = page.frame_locator("[data-testid=iframe-rerun]")
         canvas = frame.locator("#the_canvas_id")
         canvas.wait_for(timeout=LOAD_TIMEOUT_MS)

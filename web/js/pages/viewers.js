@@ -97,6 +97,7 @@ function embed(name, url, title, withFrame) {
 let tabbedAt = -Infinity;
 let lastFocused = null;
 const guarded = new Map(); // frame -> where its stolen focus goes when nothing had the focus before
+const pressedAt = new Map(); // a frame of this origin -> when a pointer last pressed in it (Date.now())
 document.addEventListener("keydown", (event) => {
   if (event.key === "Tab") tabbedAt = performance.now();
 }, true);
@@ -109,7 +110,11 @@ window.addEventListener("blur", () => {
   setTimeout(() => {
     const frame = document.activeElement;
     if (!guarded.has(frame)) return;
-    const clicked = frame.matches(":hover");
+    // A click into a frame of the dashboard's origin is seen there (the page around it moves while
+    // a run is live, so a frame can slide under a pointer that clicked nothing); another origin's
+    // frame (viser's port) hides its clicks: the pointer over it then stands for one.
+    const pressed = pressedAt.get(frame);
+    const clicked = pressed === undefined ? frame.matches(":hover") : Date.now() - pressed < 1000;
     const tabbed = performance.now() - tabbedAt < 1000;
     if (clicked || tabbed) return;
     const back = lastFocused?.isConnected && !lastFocused.closest("[hidden]") ? lastFocused : guarded.get(frame);
@@ -141,11 +146,14 @@ function guardFocus(frame, fallback) {
     tabbedAt = performance.now();
     (neighbour(frame, event.shiftKey) || fallback).focus();
   };
+  const onFramePointer = () => pressedAt.set(frame, Date.now());
   let frameWindow = null;
   const onLoad = () => {
     try {
       frameWindow = frame.contentWindow;
       frameWindow.addEventListener("keydown", onFrameKey, true);
+      frameWindow.addEventListener("pointerdown", onFramePointer, true);
+      if (!pressedAt.has(frame)) pressedAt.set(frame, -Infinity);
     } catch {
       frameWindow = null; // another origin (viser's port): its page lets Tab leave by itself
     }
@@ -154,9 +162,11 @@ function guardFocus(frame, fallback) {
   frame.addEventListener("load", onLoad);
   return () => {
     guarded.delete(frame);
+    pressedAt.delete(frame);
     frame.removeEventListener("load", onLoad);
     try {
       frameWindow?.removeEventListener("keydown", onFrameKey, true);
+      frameWindow?.removeEventListener("pointerdown", onFramePointer, true);
     } catch {
       // gone with its frame
     }
