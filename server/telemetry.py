@@ -94,10 +94,6 @@ def _stop(process: subprocess.Popen[bytes]) -> None:
         process.wait(timeout=5)
 
 
-class ReplayRefused(RuntimeError):
-    """A replay that would be one too many: the reason says how many run, and what to do."""
-
-
 @dataclass
 class _Replay:
     process: subprocess.Popen[bytes]
@@ -309,15 +305,16 @@ class LiveViewers:
     def replay(self, job: Job) -> int:
         """The port of a viser replay of this finished run, started if need be.
 
-        Raises ReplayRefused when it would have to start one while ``settings.max_replays`` are
-        running (each holds a few hundred MB), and RuntimeError when the one started does not answer."""
+        Raises RuntimeError, saying what to do, when it would have to start one while
+        ``settings.max_replays`` are running (each holds a few hundred MB), or when the one started
+        does not answer."""
         with self._lock:
             self._reap()
             replay = self._replays.get(job.id)
             if replay is not None and replay.process.poll() is None:
                 replay.last_used = time.monotonic()
             elif len(self._replays) >= self.settings.max_replays:
-                raise ReplayRefused(
+                raise RuntimeError(
                     f"{len(self._replays)} 3D replays are running, the most this service runs at once "
                     f"(SCRAPELAB_MAX_REPLAYS={self.settings.max_replays}): close a 3D view and try again (an "
                     f"unwatched replay ends after {self.settings.replay_idle_s:g} s)"

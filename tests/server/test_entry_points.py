@@ -10,6 +10,7 @@ import os
 import signal
 import sys
 import threading
+import time
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -93,21 +94,26 @@ def test_a_replay_serves_its_view_then_ends_when_nobody_watches(
     killed_before_its_recorder_started(run_dir)
     port = free_port()
     pages: list[int] = []
+    ended = threading.Event()
 
     def look() -> None:  # a plain page load: not a viser client, so the replay stays idle
         with httpx.Client(timeout=5) as client:
-            while not pages:
+            while not pages and not ended.is_set():
                 try:
                     pages.append(client.get(f"http://127.0.0.1:{port}/").status_code)
                 except httpx.TransportError:
-                    continue
+                    time.sleep(0.05)
 
     looker = threading.Thread(target=look, daemon=True)
     looker.start()
-    assert replay.main([str(run_dir), "--port", str(port), "--idle-exit", "1.5"]) == 0
-    looker.join(timeout=10)
+    try:
+        # Idle for 5 s from the start: time enough, on a loaded machine, for the page to be seen.
+        assert replay.main([str(run_dir), "--port", str(port), "--idle-exit", "5"]) == 0
+    finally:
+        ended.set()
+        looker.join(timeout=30)
     assert pages == [200], "the replay never served its page"
-    assert "no browser for 1.5 s: the replay ends" in capsys.readouterr().err
+    assert "no browser for 5 s: the replay ends" in capsys.readouterr().err
 
 
 def test_a_replay_of_what_is_not_a_scraping_run_says_so(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
