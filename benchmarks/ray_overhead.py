@@ -90,7 +90,13 @@ def main() -> None:
         for name in ("local", "ray"):
             (root / name).mkdir()
             service = Service(root / name / "data", viewers=False)
-            service.env.update({"SCRAPELAB_EXECUTOR": name, "SCRAPELAB_RAY_ADDRESS": cluster.address})
+            service.env.update(
+                {
+                    "SCRAPELAB_EXECUTOR": name,
+                    "SCRAPELAB_RAY_ADDRESS": cluster.address,
+                    "SCRAPELAB_RAY_AUTH_TOKEN": cluster.token,
+                }
+            )
             service.log = root / name / "service.log"
             service.start()
             services[name] = service

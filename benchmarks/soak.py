@@ -1,14 +1,22 @@
 """Soak test of the service: random submits, aborts, resets, worker kills and service restarts.
 
     .venv/bin/python benchmarks/soak.py --minutes 30 --seed 0
+    .venv/bin/python benchmarks/soak.py --minutes 30 --seed 0 --rig --ray   # a robot, on a cluster
 
 Runs ``scrapelab serve`` (its own data directory, the Rerun viewer on its own ports) and, for the
 given time, does what operators and bad luck do, drawn from a seeded random generator: submit
 scraping runs (some with a stuck scraper), evaluations and short trainings; abort; reset stuck runs;
-SIGKILL workers; restart the service, gracefully or with SIGKILL. Then it stops the chaos, lets
-every job end (resetting or aborting what waits for an operator), stops the service and checks:
+SIGKILL workers; restart the service, gracefully or with SIGKILL. With ``--rig``, a franky-sim rig
+is a robot of the service (``soak-rig``) and jobs run on it too, and the rig is killed now and then
+(then started again on its address: the run on it asks for a person, and a reset reconnects it).
+With ``--ray``, the service's executor is a Ray cluster on loopback (server/jobs/ray_loopback.py: a
+head and a node, the rig's robot on the node with ``--rig``), and that node is killed now and then
+(a new one joins). Then it stops the chaos, lets every job end (resetting or aborting what waits for
+an operator), stops the service and checks:
 
 - every job ended, exactly once (one terminal state event), and was launched at most once;
+- no job ended with a wrong reason: a failed job names a cause the soak gave it (a killed worker,
+  a lost node), an aborted one the operator, and none failed with no such cause;
 - no process is left over: no worker, replay or Rerun process of this soak's directory or ports;
 - the service's memory stays flat: resident size at the end of each life against its size a few
   minutes in (the first minutes load torch-free modules, caches and pools);
@@ -44,9 +52,21 @@ JOBS: list[tuple[float, str, dict[str, Any]]] = [  # (weight, kind, params)
     (1, "evaluate", {"policy": "default", "episodes": 2}),
     (1, "train", {"algo": "sac", "preset": "cpu", "steps": 400, "eval": {"every": 200, "episodes": 1}}),
 ]
+RIG = "soak-rig"
+RIG_JOBS: list[tuple[float, str, dict[str, Any]]] = [  # --rig: one region of 24 on the rig, one pass
+    (3, "scrape", {"robot": RIG, "policy": "scripted", "regions": 24, "passes": 1, "only_regions": [0, 1]}),
+]
 ACTIONS = {"submit": 5, "abort": 1.5, "reset": 2, "kill_worker": 1, "restart": 0.4, "crash": 0.4, "wait": 3}
+RIG_ACTIONS = {"kill_rig": 0.3}
+RAY_ACTIONS = {"kill_node": 0.2}
 # --long-lives: restarts every few minutes instead of every half minute, for the memory check
 LONG_LIVES = {**ACTIONS, "restart": 0.05, "crash": 0.05}
+# What a failed job's reason says when the soak gave it that cause (a job may have had several).
+CAUSES = {
+    "kill_worker": ("SIGKILL", "killed", "left no exit record", "no heartbeat"),
+    "kill_node": ("node lost", "Ray", "no heartbeat", "SIGKILL", "left no exit record"),
+    "kill_rig": ("robot unreachable", "unreachable", "connection"),
+}
 
 
 def free_port() -> int:
@@ -66,7 +86,7 @@ def rss_kib(pid: int) -> int | None:
 
 
 class Service:
-    def __init__(self, data_dir: Path, database_url: str | None) -> None:
+    def __init__(self, data_dir: Path, database_url: str | None, extra_env: dict[str, str] | None = None) -> None:
         self.data_dir = data_dir
         self.port, self.grpc_port, self.web_port = free_port(), free_port(), free_port()
         self.env = {
@@ -82,6 +102,7 @@ class Service:
             "SCRAPELAB_RERUN_WEB_PORT": str(self.web_port),
             "SCRAPELAB_VISER_VIEW": "false",
             **({"SCRAPELAB_DATABASE_URL": database_url} if database_url else {}),
+            **(extra_env or {}),
         }
         self.url = f"http://127.0.0.1:{self.port}"
         self.process: subprocess.Popen[bytes] | None = None
@@ -144,6 +165,21 @@ def all_jobs(client: httpx.Client) -> list[dict[str, Any]]:
 
 
 def worker_pid(data_dir: Path, job_id: str) -> int | None:
+    """The pid of a job's worker process on this machine (locally, or on a loopback Ray node)."""
+    for entry in Path("/proc").iterdir():
+        if not entry.name.isdigit():
+            continue
+        try:
+            cmdline = (entry / "cmdline").read_bytes().split(b"\0")
+            state = (entry / "stat").read_text().rpartition(")")[2].split()[0]
+        except OSError:
+            continue
+        if b"server.worker" in cmdline and state != "Z" and cmdline[-2:-1] and cmdline[-2].endswith(job_id.encode()):
+            return int(entry.name)
+    return _local_worker_pid(data_dir, job_id)
+
+
+def _local_worker_pid(data_dir: Path, job_id: str) -> int | None:
     try:
         pid, _, start = (data_dir / "jobs" / job_id / "worker.id").read_text().strip().partition(":")
         stat = Path(f"/proc/{pid}/stat").read_text()
@@ -176,15 +212,47 @@ def main(argv: list[str]) -> int:
     parser.add_argument("--database-url", default=None, help="default: SQLite in the soak's data directory")
     parser.add_argument("--max-unfinished", type=int, default=6, help="submit only while fewer jobs are unfinished")
     parser.add_argument("--long-lives", action="store_true", help="restart rarely: lives long enough for memory")
+    parser.add_argument("--rig", action="store_true", help="a franky-sim rig as a robot, killed now and then")
+    parser.add_argument("--ray", action="store_true", help="jobs on a loopback Ray cluster, a node killed now and then")
     parser.add_argument("--out", type=Path, default=None)
     args = parser.parse_args(argv)
     rng = random.Random(args.seed)
-    actions = LONG_LIVES if args.long_lives else ACTIONS
+    actions = dict(LONG_LIVES if args.long_lives else ACTIONS)
+    job_kinds = list(JOBS)
     root = Path(tempfile.mkdtemp(prefix="scrapelab-soak-"))
-    service = Service(root / "data", args.database_url)
+    extra_env: dict[str, str] = {}
+    rig = cluster = None
+    if args.rig:
+        import yaml
+
+        from workflows.robots.franka.launch import LoopbackRig, spawn_rig, start_loopback_rig, stop_rig
+
+        rig = start_loopback_rig()
+        entry = {**rig.entry(), "name": RIG}
+        (root / "robots.yml").write_text(yaml.safe_dump({"robots": [entry]}))
+        extra_env["SCRAPELAB_ROBOTS"] = str(root / "robots.yml")
+        actions.update(RIG_ACTIONS)
+        job_kinds += RIG_JOBS
+    if args.ray:
+        from server.jobs.ray_loopback import LoopbackCluster
+
+        cluster = LoopbackCluster()
+        cluster.start({"soak-node": [RIG] if args.rig else []})
+        extra_env.update(
+            {
+                "SCRAPELAB_EXECUTOR": "ray",
+                "SCRAPELAB_RAY_ADDRESS": cluster.address,
+                "SCRAPELAB_RAY_AUTH_TOKEN": cluster.token,
+                "SCRAPELAB_RAY_PLACE_TIMEOUT_S": "60",
+            }
+        )
+        actions.update(RAY_ACTIONS)
+    service = Service(root / "data", args.database_url, extra_env)
     service.start()
     client = httpx.Client(base_url=service.url)
     done: Counter[str] = Counter()
+    causes: dict[str, set[str]] = {}  # job id -> what the soak did to it
+    nodes_added = 0
     deadline = time.monotonic() + args.minutes * 60
     next_sample = 0.0
     try:
@@ -197,7 +265,7 @@ def main(argv: list[str]) -> int:
             unfinished = [j for j in jobs if j["state"] not in TERMINAL]
             active = [j for j in unfinished if j["state"] in ("running", "needs_attention")]
             if action == "submit" and len(unfinished) < args.max_unfinished:
-                _, kind, params = rng.choices(JOBS, weights=[w for w, _, _ in JOBS])[0]
+                _, kind, params = rng.choices(job_kinds, weights=[w for w, _, _ in job_kinds])[0]
                 response = request(client, "POST", "/api/jobs", json={"kind": kind, "params": params})
                 done["submit" if response is not None and response.status_code == 201 else "submit_refused"] += 1
             elif action == "abort" and unfinished:
@@ -207,10 +275,30 @@ def main(argv: list[str]) -> int:
                 response = request(client, "POST", f"/api/jobs/{rng.choice(stuck)['id']}/reset")
                 done[f"reset_{response.status_code if response is not None else 'error'}"] += 1
             elif action == "kill_worker" and active:
-                pid = worker_pid(service.data_dir, rng.choice(active)["id"])
+                victim = rng.choice(active)["id"]
+                pid = worker_pid(service.data_dir, victim)
                 if pid is not None:
                     os.killpg(pid, signal.SIGKILL)
+                    causes.setdefault(victim, set()).add("kill_worker")
                     done["kill_worker"] += 1
+            elif action == "kill_rig" and rig is not None:
+                for job in unfinished:  # whatever runs or starts on the rig now loses its arm
+                    if (job.get("robot") or {}).get("name") == RIG:
+                        causes.setdefault(job["id"], set()).add("kill_rig")
+                rig.process.kill()
+                rig.process.wait(30)
+                time.sleep(rng.uniform(0.0, 5.0))
+                rig = LoopbackRig(spawn_rig(rig.host, rig.side_port), rig.host, rig.side_port)
+                done["kill_rig"] += 1
+            elif action == "kill_node" and cluster is not None:
+                for job in unfinished:  # any job may have its actor or its seeds there
+                    causes.setdefault(job["id"], set()).add("kill_node")
+                node = cluster.nodes[-1]
+                node.kill()
+                cluster.nodes.remove(node)
+                nodes_added += 1
+                cluster.add_nodes({f"soak-node-{nodes_added}": [RIG] if args.rig else []})
+                done["kill_node"] += 1
             elif action in ("restart", "crash"):
                 service.sample_memory()
                 service.stop(crash=action == "crash")
@@ -246,10 +334,20 @@ def main(argv: list[str]) -> int:
                 problems.append(f"job {job['id']} ended {len(ends)} times")
             if launches > 1:
                 problems.append(f"job {job['id']} was launched {launches} times")
+            reason = job.get("exit_reason") or ""
+            given = causes.get(job["id"], set())
+            if job["state"] == "failed" and not any(word in reason for c in given for word in CAUSES[c]):
+                problems.append(f"job {job['id']} failed with a reason no cause of the soak's explains: {reason!r}")
+            if job["state"] == "aborted" and "soak" not in reason:
+                problems.append(f"job {job['id']} was aborted, not naming its operator: {reason!r}")
         service.sample_memory()
     finally:
         client.close()
         service.stop()
+        if rig is not None:
+            stop_rig(rig.process)
+        if cluster is not None:
+            cluster.stop()
     ports = [service.port, service.grpc_port, service.web_port]
     settle = time.monotonic() + 30  # a worker that reported its end may still be closing its viewers
     while leftovers(root, ports) and time.monotonic() < settle:
@@ -278,6 +376,7 @@ def main(argv: list[str]) -> int:
             problems.append(f"memory grew {growth:.2f}x over the longest life ({longest})")
     report = {
         "command": "python benchmarks/soak.py " + " ".join(argv),
+        "failed_reasons": dict(Counter(j.get("exit_reason") or "" for j in jobs if j["state"] == "failed")),
         "minutes": args.minutes,
         "seed": args.seed,
         "jobs": len(jobs),

@@ -137,7 +137,8 @@ def executor_for(settings: Settings) -> Executor:
         from server.jobs.ray_executor import RayExecutor
 
         assert settings.ray_address is not None  # the settings refuse ray without it
-        return RayExecutor(settings.ray_address, settings.ray_namespace, settings.ray_place_timeout_s)
+        token = settings.ray_auth_token.get_secret_value() if settings.ray_auth_token is not None else None
+        return RayExecutor(settings.ray_address, settings.ray_namespace, settings.ray_place_timeout_s, token)
     if settings.executor == "inline":
         from server.jobs.inline_executor import InlineExecutor
 

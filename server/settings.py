@@ -8,7 +8,7 @@ from functools import cached_property
 from pathlib import Path
 from typing import TYPE_CHECKING, Annotated, Literal, Self
 
-from pydantic import Field, model_validator
+from pydantic import Field, SecretStr, model_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
 from server.auth import Token, parse_tokens
@@ -100,6 +100,12 @@ class Settings(BaseSettings):
         default=None, description="The Ray cluster's head, host:port of its GCS (e.g. 10.0.0.5:6379), for executor ray."
     )
     ray_namespace: str = Field(default="scrapelab", description="The Ray namespace of the jobs' actors.")
+    ray_auth_token: SecretStr | None = Field(
+        default=None,
+        description="The cluster's Ray token (its nodes started with RAY_AUTH_MODE=token and this "
+        "RAY_AUTH_TOKEN): given to the service's Ray driver only. Unset: the driver takes Ray's own "
+        "RAY_AUTH_MODE / RAY_AUTH_TOKEN / ~/.ray/auth_token from the service's environment.",
+    )
     ray_place_timeout_s: Annotated[
         float, Field(gt=0, le=3600, description="How long a job may wait for a node that can take it.")
     ] = 30.0

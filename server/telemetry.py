@@ -302,17 +302,19 @@ class LiveViewers:
                 links["viser"] = f"http://{host}:{self.settings.port}/api/jobs/{job.id}/viser"
         return links
 
-    def replay(self, job: Job) -> int:
-        """The port of a viser replay of this finished run, started if need be.
+    def replay(self, job: Job, may_start: bool = True) -> int:
+        """The port of a viser replay of this finished run, started if need be (and ``may_start``).
 
-        Raises RuntimeError, saying what to do, when it would have to start one while
-        ``settings.max_replays`` are running (each holds a few hundred MB), or when the one started
-        does not answer."""
+        Raises LookupError when none runs and it may not start one; RuntimeError, saying what to
+        do, when it would have to start one while ``settings.max_replays`` are running (each holds a
+        few hundred MB), or when the one started does not answer."""
         with self._lock:
             self._reap()
             replay = self._replays.get(job.id)
             if replay is not None and replay.process.poll() is None:
                 replay.last_used = time.monotonic()
+            elif not may_start:
+                raise LookupError(f"no replay of job {job.id} runs")
             elif len(self._replays) >= self.settings.max_replays:
                 raise RuntimeError(
                     f"{len(self._replays)} 3D replays are running, the most this service runs at once "

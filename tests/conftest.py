@@ -66,6 +66,7 @@ def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
             item.add_marker("ray")
         if not any(item.get_closest_marker(tier) for tier in tiers.SLOW):
             item.add_marker("fast")
+        item.add_marker(pytest.mark.xdist_group(tiers.worker_group(item)))
 
 
 @pytest.hookimpl(tryfirst=True)

@@ -72,6 +72,8 @@ def run_scrape_job(
             )
             compact = {k: v for k, v in summary.items() if k not in ("per_pass", "events", "params")}
             outcome = {"state": summary["state"], "reason": summary["reason"], "result": compact}
+            if robot is not None:  # run_scrape has closed its connection: the arm is free now
+                outcome["robot_released"] = True
             telemetry(ResultMessage(state=summary["state"], reason=summary["reason"], summary=compact))
             try:
                 telemetry.finish_recording()  # a job reported done has its recording.rrd complete

@@ -1,10 +1,11 @@
 """Which job holds each robot: never two writers on one arm.
 
 A job that names a robot (``Job.robot``) holds its ``RobotLease`` from the transaction that claims
-it (queued -> running) to the one that records its worker's exit, a restart of the service in
-between included. Both are compare-and-set on the lease's version inside the job's own transaction:
-of two supervisors that claim two jobs for one robot at the same moment, one commits, and the
-other's commit fails whole (its job stays queued).
+it (queued -> running) to the one that records its end, where its run reports that it has let go
+of the arm (``robot_released`` in its exit record), else to the one that records its worker's exit;
+a restart of the service in between included. Both are compare-and-set on the lease's version
+inside the job's own transaction: of two supervisors that claim two jobs for one robot at the same
+moment, one commits, and the other's commit fails whole (its job stays queued).
 """
 
 from __future__ import annotations

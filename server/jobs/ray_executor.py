@@ -17,6 +17,7 @@ The web process never imports Ray: it speaks to a driver of its own (ray_driver.
 from __future__ import annotations
 
 import json
+import os
 import logging
 import select
 import signal
@@ -42,6 +43,11 @@ COLLECT_TIMEOUT_S = 600.0
 UNREACHABLE_LOST_S = 90.0
 
 
+def auth_environ(token: str) -> dict[str, str]:
+    """What puts a Ray process in token mode with ``token`` (every node and client of a cluster)."""
+    return {"RAY_AUTH_MODE": "token", "RAY_AUTH_TOKEN": token}
+
+
 class RayUnavailable(RuntimeError):
     """The driver could not reach the cluster (or did not answer in time)."""
 
@@ -53,8 +59,13 @@ class HostGone(LookupError):
 class DriverClient:
     """The web process's end of the driver's pipe: one request at a time, restarted when it dies."""
 
-    def __init__(self, address: str, namespace: str, python: str = sys.executable) -> None:
+    def __init__(
+        self, address: str, namespace: str, python: str = sys.executable, auth_token: str | None = None
+    ) -> None:
         self.command = [python, "-m", "server.jobs.ray_driver", address, namespace]
+        # The cluster's token, for the driver alone (Ray reads it from its environment): not the
+        # web process's environment, which every job's worker would inherit.
+        self.env = {**os.environ, **auth_environ(auth_token)} if auth_token else None
         self._process: subprocess.Popen[bytes] | None = None
         self._lock = threading.Lock()
 
@@ -86,6 +97,7 @@ class DriverClient:
             stderr=None,  # the service's log
             start_new_session=True,  # a Ctrl-C of the service reaches it through its stdin only
             close_fds=True,
+            env=self.env,
         )
         try:
             ready = self._answer(process, DRIVER_START_S)
@@ -138,9 +150,11 @@ def robot_resources(job: dict[str, Any]) -> dict[str, float]:
 class RayExecutor:
     name = "ray"
 
-    def __init__(self, address: str, namespace: str = "scrapelab", place_timeout_s: float = 30.0) -> None:
+    def __init__(
+        self, address: str, namespace: str = "scrapelab", place_timeout_s: float = 30.0, auth_token: str | None = None
+    ) -> None:
         self.address = address
-        self.driver = DriverClient(address, namespace)
+        self.driver = DriverClient(address, namespace, auth_token=auth_token)
         self.place_timeout_s = place_timeout_s
         self._seen: dict[str, float] = {}  # per job: when the cluster last answered for it
         self._robot_nodes: dict[str, dict[str, Any]] = {}  # the last node seen to hold each robot
@@ -281,7 +295,11 @@ class RayTransport:
         try:
             age = self._call("heartbeat_age")
         except HostGone:
-            return self.local.heartbeat_age()
+            # Its files came back with its end, heartbeat included; with none here its node was
+            # lost with them: the age is the time since the cluster last answered for the job, not
+            # since the job's start, so that the poll, which names the lost node, says why it ended.
+            local = self.local.heartbeat_age()
+            return local if local is not None else self.executor.unreachable_for(self.job_id)
         except RayUnavailable:
             return self.executor.unreachable_for(self.job_id)
         return None if age is None else float(age)

@@ -4,6 +4,14 @@ temporary directory of its own. For the tests, the benchmark (benchmarks/ray_ove
 
 It stops what it started and nothing else: the process groups of its own nodes (``ray stop`` would
 end every Ray process of the machine, a developer's own cluster too).
+
+**What listens where.** Every node is given ``--node-ip-address=127.0.0.1`` and announces itself
+there, but Ray's own servers (the head's GCS, each raylet and object manager, the dashboard agent,
+the runtime-env agent and metrics exporter) bind every interface of the machine, whatever address
+they are given: Ray has no setting that keeps them on one. So the cluster runs with Ray's token
+authentication on (``RAY_AUTH_MODE=token``, a token of its own, :attr:`LoopbackCluster.token`):
+a client without the token is refused by every one of its RPC and HTTP entry points. A firewall that
+keeps the machine's Ray ports to itself is still the lab's to set (the README says which).
 """
 
 from __future__ import annotations
@@ -11,6 +19,7 @@ from __future__ import annotations
 import contextlib
 import json
 import os
+import secrets
 import shutil
 import signal
 import socket
@@ -21,6 +30,7 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from server.jobs.ray_executor import auth_environ
 from server.jobs.ray_host import NODE_JOBS_DIR
 
 
@@ -101,10 +111,17 @@ class LoopbackCluster:
     port: int = field(default_factory=free_port)
     nodes: list[LoopbackNode] = field(default_factory=list)
     ports: set[int] = field(default_factory=set)  # every port handed to a node of this cluster
+    # Ray's token for this cluster alone: every node is started with it, every client needs it.
+    token: str = field(default_factory=lambda: secrets.token_hex(32), repr=False)
 
     @property
     def address(self) -> str:
         return f"127.0.0.1:{self.port}"
+
+    @property
+    def client_env(self) -> dict[str, str]:
+        """The environment a Ray client of this cluster needs besides its address (token mode)."""
+        return auth_environ(self.token)
 
     def _start(self, name: str, head: bool, cpus: int, resources: dict[str, float]) -> subprocess.Popen[bytes]:
         node = LoopbackNode(self.root / name, resources)
@@ -135,7 +152,7 @@ class LoopbackCluster:
             command += [f"--address={self.address}"]
         if resources:
             command.append(f"--resources={json.dumps(resources)}")
-        env = {**os.environ, **LOOPBACK_ENV, NODE_JOBS_DIR: str(node.temp_dir / "jobs")}
+        env = {**os.environ, **LOOPBACK_ENV, **self.client_env, NODE_JOBS_DIR: str(node.temp_dir / "jobs")}
         with open(self.root / f"{name}.log", "wb") as log:  # the child holds its own copy
             return subprocess.Popen(command, stdout=log, stderr=subprocess.STDOUT, start_new_session=True, env=env)
 

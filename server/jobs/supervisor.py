@@ -855,6 +855,11 @@ class Supervisor:
         job.reset_requested_at = job.reset_requested_by = None
         transition(session, job, state, reason)
         session.info.setdefault(_ENDS, []).append((job.id, state.value, reason))  # logged once committed
+        if record is not None and record.get("robot_released"):
+            # The run let go of the arm before it reported its end: the robot is free in the same
+            # transaction as the job's end, while the worker still closes its viewers. Otherwise it
+            # is freed with the record of the worker's exit (it may still hold the connection).
+            self._release_robot(session, job)
 
     def _check_recording(self, job: Job) -> None:
         """The worker is gone: a recording it could not close is repaired, or said to be partial."""

@@ -4,6 +4,7 @@ job, look at a finished run, and what a viewer may not do. Every assertion is on
 from __future__ import annotations
 
 import re
+import time
 from typing import Any
 
 import httpx
@@ -126,11 +127,29 @@ def test_a_finished_run_replays(page: Any, service: Service) -> None:
     expect(viewers.locator("iframe")).to_have_count(0)  # the viewers load when asked
     viewers.get_by_test_id("show-viewers").click()
     assert "recording.rrd" in provided["rerun"] and provided["viser"].endswith(f"/api/jobs/{job['id']}/viser")
+    # Not signed in: the recording plays in the Rerun viewer, and the 3D replay (a process of the
+    # service's) asks for a sign-in instead of a frame that would only show a refusal.
+    expect(viewers.get_by_test_id("iframe-rerun")).to_have_attribute("src", provided["rerun"])
+    expect(viewers.get_by_test_id("iframe-viser")).to_have_count(0)
+    expect(viewers.get_by_test_id("replay-needs-sign-in")).to_contain_text("Sign in to replay this run in 3D")
+    assert httpx.get(provided["viser"], follow_redirects=False, timeout=60).status_code == 401
+    replay_log = service.api.settings.jobs_dir.resolve() / job["id"] / "replay.log"
+    assert not replay_log.exists()  # nothing started for an anonymous reader
+    viewers.get_by_test_id("replay-needs-sign-in").get_by_role("button", name="Sign in").click()
+    dialog = page.get_by_role("dialog")
+    dialog.get_by_label("API token").fill(TOKENS["viewer"])
+    dialog.get_by_role("button", name="Sign in").click()
+    expect(viewers.get_by_test_id("replay-needs-sign-in")).to_have_count(0)
     for name in ("viser", "rerun"):
         expect(viewers.get_by_test_id(f"iframe-{name}")).to_have_attribute("src", provided[name])
         expect(viewers.get_by_test_id(f"open-{name}")).to_have_attribute("href", provided[name])
         expect(viewers.get_by_test_id(f"open-{name}")).to_have_attribute("target", "_blank")
-        # What the frame shows answers: the replay (started on demand) and the bundled Rerun viewer.
+    # The replay was started by the signed-in page's own frame (its request carries the session).
+    deadline = time.monotonic() + 120
+    while not replay_log.exists():
+        assert time.monotonic() < deadline, "the signed-in page's frame started no replay"
+        time.sleep(0.2)
+    for name in ("viser", "rerun"):  # what the frames show answers
         assert httpx.get(provided[name], follow_redirects=True, timeout=60).status_code == 200, name
     expect(viewers.get_by_test_id("recording")).to_have_attribute("href", provided["recording"])
     files = page.get_by_role("region", name="Files")

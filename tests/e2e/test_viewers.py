@@ -17,7 +17,7 @@ import pytest
 
 from server.telemetry import RERUN_VIEWER_PATH, free_port
 from tests.e2e.conftest import CHROMIUM_ARGS, SCREENSHOTS, launch_chromium, sign_in_as
-from tests.server.conftest import SMALL_SCRAPE, STUCK_SCRAPE, Api, make_settings, serving
+from tests.server.conftest import SMALL_SCRAPE, STUCK_SCRAPE, Api, auth, make_settings, serving
 
 Image = pytest.importorskip("PIL.Image")
 
@@ -248,10 +248,11 @@ def test_the_viser_view_draws_the_robot(service: Api, watched_page: tuple[Any, W
     try:
         link = job["viewers"]["viser"]
         assert link, job["viewers"]
+        sign_in_as(page, "viewer")  # a replay starts for a signed-in reader
         deadline = time.monotonic() + 120
         while time.monotonic() < deadline:  # a live view starts beside its run (a replay on its first request)
             try:
-                if httpx.get(link, follow_redirects=True, timeout=60).status_code == 200:
+                if httpx.get(link, follow_redirects=True, timeout=60, headers=auth("viewer")).status_code == 200:
                     break
             except httpx.HTTPError:
                 pass

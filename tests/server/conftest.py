@@ -56,14 +56,21 @@ def make_settings(data_dir: Path, **overrides: Any) -> Settings:
         # logic without a Python start per job; worker processes for a test marked ``process`` or
         # ``browser`` (tests/support/tiers.py).
         "executor": tiers.default_executor,
-        "abort_grace_s": 3.0,
-        "kill_grace_s": 3.0,
+        # A service's graces, long enough for a loaded machine: an abort a run takes cooperatively
+        # must not be escalated because the machine is busy (a test of the escalation itself sets
+        # short ones: ESCALATION).
+        "abort_grace_s": 30.0,
+        "kill_grace_s": 10.0,
         # The live viewers have tests of their own (test_telemetry.py); recordings are always written.
         "rerun_viewer": False,
         "viser_view": False,
         **overrides,
     }
     return Settings(**values)
+
+
+# Graces for a test of the escalation itself (a worker that cannot take the abort: stopped, hung).
+ESCALATION = {"abort_grace_s": 3.0, "kill_grace_s": 3.0}
 
 
 def auth(role: str) -> dict[str, str]:
@@ -252,7 +259,7 @@ def executor_settings(executor: str, request: pytest.FixtureRequest) -> dict[str
     """The settings that put a service's workers on ``executor`` (starting the Ray cluster if needed)."""
     if executor == "ray":
         cluster = request.getfixturevalue("ray_cluster")
-        return {"executor": "ray", "ray_address": cluster.address}
+        return {"executor": "ray", "ray_address": cluster.address, "ray_auth_token": cluster.token}
     return {"executor": executor}
 
 

@@ -118,13 +118,22 @@ def moving(rig: Rig, timeout: float = 30.0) -> None:
         assert time.monotonic() < deadline, "the arm never moved"
 
 
-def released(api: Api, job_id: str) -> None:
-    """The job's worker has exited and its robot is free (after the job's end: the worker closes up)."""
-    deadline = time.monotonic() + 15
-    while "robot_released" not in (seen := kinds(api, job_id)):
-        assert time.monotonic() < deadline, f"job {job_id} never released its robot: {seen}"
+def released(api: Api, job_id: str, by_the_run: bool) -> None:
+    """The job's worker has exited and its robot is free: with the job's end where the run let go
+    of the arm itself (``by_the_run``), else only once the worker has exited (a killed worker may
+    have held the connection to its last moment)."""
+    deadline = time.monotonic() + 60
+    while not {"robot_released", "worker_exited"} <= set(seen := kinds(api, job_id)):
+        assert time.monotonic() < deadline, f"job {job_id} never released its robot or exited: {seen}"
         time.sleep(0.1)
-    assert seen.index("worker_exited") < seen.index("robot_released")
+    assert (seen.index("robot_released") < seen.index("worker_exited")) is by_the_run, seen
+
+
+def free_at_its_end(api: Api, job: dict[str, Any]) -> None:
+    """The job, as first seen ended, has already let go of its robot (one transaction)."""
+    assert "robot_released" in kinds(api, job["id"]), kinds(api, job["id"])
+    robots = {robot["name"]: robot for robot in api.client.get("/api/robots").json()}
+    assert robots[NAME]["job_id"] != job["id"], robots[NAME]
 
 
 def side_channel(rig: Rig, cmd: str) -> None:
@@ -149,8 +158,9 @@ def test_a_scraping_job_on_the_rig_succeeds_with_the_rigs_powder(service: Api, r
     assert 0.0 < result["powder_recovered"] <= 1.0  # the rig's powder map, swept by the blade
     # two regions of 24 never reach the 95 % target: the reason gives the rig's figure against it
     assert result["target_met"] is False and "% of the powder was recovered (target 95 %)" in done["exit_reason"]
+    free_at_its_end(service, done)
     assert {"tool_taken", "vial_rotated"} <= set(kinds(service, job["id"]))
-    released(service, job["id"])
+    released(service, job["id"], by_the_run=True)
 
 
 def test_a_jammed_scraper_needs_attention_then_unjam_and_reset_complete_the_run(service: Api, rig: Rig) -> None:
@@ -227,7 +237,7 @@ def test_a_killed_worker_fails_its_job_the_arm_stops_and_the_robot_is_free_again
     # deadline is a loaded machine's, not the rig's: it stops within its communication timeout)
     while tip_motion(rig) >= STILL_M:
         assert time.monotonic() - killed < 30, "the arm still moves after its worker was killed"
-    released(service, job["id"])
+    released(service, job["id"], by_the_run=False)
     after = service.submit("scrape", one_region(7))
     assert service.wait(after["id"], "succeeded", timeout=90)["result"]["passes_done"] == 1
 
@@ -253,7 +263,8 @@ def test_killing_the_rig_asks_a_person_and_abort_ends_the_job(own_service: Api, 
     assert own_service.post(job["id"], "abort").status_code == 200
     done = own_service.wait(job["id"], "aborted", timeout=30)
     assert done["exit_reason"].startswith("aborted by olive")
-    released(own_service, job["id"])
+    free_at_its_end(own_service, done)
+    released(own_service, job["id"], by_the_run=True)
 
 
 def test_a_rig_back_after_it_was_lost_is_reconnected_by_reset_and_the_run_completes(

@@ -7,6 +7,9 @@ has. The robot is a real franky-sim rig process; its node is the cluster's secon
 
 from __future__ import annotations
 
+import os
+import subprocess
+import sys
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
@@ -50,6 +53,7 @@ def ray_service(tmp_path: Path, cluster: Any, rig: LoopbackRig, robots: list[str
         tmp_path / "data",
         executor="ray",
         ray_address=cluster.address,
+        ray_auth_token=cluster.token,
         robots=str(robots_file(tmp_path / "robots.yml", rig, robots)),
         abort_grace_s=30.0,
         ray_place_timeout_s=20.0,
@@ -129,7 +133,9 @@ def test_a_lost_node_fails_its_job_and_the_service_and_other_jobs_carry_on(
 
 
 def test_an_experiments_seeds_run_on_both_nodes_and_are_aggregated(tmp_path: Path, ray_cluster: Any) -> None:
-    settings = make_settings(tmp_path / "data", executor="ray", ray_address=ray_cluster.address)
+    settings = make_settings(
+        tmp_path / "data", executor="ray", ray_address=ray_cluster.address, ray_auth_token=ray_cluster.token
+    )
     with running_service(settings) as api:
         job = api.submit("train", {**TINY, "seeds": [0, 1, 2, 3]})
         done = api.wait(job["id"], "succeeded", timeout=600)
@@ -152,6 +158,31 @@ def test_an_experiments_seeds_run_on_both_nodes_and_are_aggregated(tmp_path: Pat
         shipped = api.client.get(f"/api/jobs/{evaluation['id']}/files/input_policy.zip")
         assert shipped.status_code == 200
         assert shipped.content == api.client.get(f"/api/jobs/{job['id']}/files/seed_2/policy.zip").content
+
+
+def test_the_loopback_cluster_admits_only_a_client_with_its_token(ray_cluster: Any) -> None:
+    """Ray's servers listen on every interface whatever ``--node-ip-address`` says, so the loopback
+    cluster runs with Ray's token authentication: a client without its token is refused (the
+    service's driver, which has it, runs every other test of this module)."""
+    script = "import ray, sys; ray.init(address=sys.argv[1]); print('connected to', len(ray.nodes()), 'nodes')"
+    bare = {key: value for key, value in os.environ.items() if not key.startswith("RAY_AUTH")}
+    refused = subprocess.run(
+        [sys.executable, "-c", script, ray_cluster.address],
+        env={**bare, "RAY_AUTH_MODE": "disabled", "HOME": str(ray_cluster.root)},  # no ~/.ray/auth_token either
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert refused.returncode != 0 and "connected to" not in refused.stdout, refused.stdout
+    assert "Failed to connect to Ray cluster" in refused.stderr, refused.stderr[-2000:]
+    admitted = subprocess.run(
+        [sys.executable, "-c", script, ray_cluster.address],
+        env={**bare, **ray_cluster.client_env},
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert admitted.returncode == 0 and "connected to" in admitted.stdout, admitted.stderr[-2000:]
 
 
 def test_the_ray_executor_is_refused_without_the_clusters_address(tmp_path: Path) -> None:

@@ -17,7 +17,15 @@ from websockets.sync.connection import Connection
 from websockets.typing import Subprotocol
 
 from server.viewer_processes import PROCESS_DIR, Identity, holders
-from tests.server.conftest import SMALL_SCRAPE, Api, kill_leftover_workers, make_settings, running_service, wait_for
+from tests.server.conftest import (
+    SMALL_SCRAPE,
+    Api,
+    auth,
+    kill_leftover_workers,
+    make_settings,
+    running_service,
+    wait_for,
+)
 
 # A replay's process that ends when nobody watches it.
 pytestmark = pytest.mark.process
@@ -61,7 +69,7 @@ def watching(port: int) -> Iterator[Connection]:
 
 
 def replay_port(api: Api, job_id: str) -> int:
-    redirect = api.client.get(f"/api/jobs/{job_id}/viser", follow_redirects=False)
+    redirect = api.client.get(f"/api/jobs/{job_id}/viser", follow_redirects=False, headers=auth("viewer"))
     assert redirect.status_code == 307, redirect.text
     return int(redirect.headers["location"].rstrip("/").rsplit(":", 1)[1])
 
@@ -121,7 +129,7 @@ def test_replays_are_bounded_the_one_too_many_is_refused_saying_why_and_health_c
             replay_port(api, first["id"])
             health = api.client.get("/api/health").json()
             assert (health["replays"], health["max_replays"]) == (1, 1)
-            refused = api.client.get(f"/api/jobs/{second['id']}/viser", follow_redirects=False)
+            refused = api.client.get(f"/api/jobs/{second['id']}/viser", follow_redirects=False, headers=auth("viewer"))
             assert refused.status_code == 503, refused.text
             assert "1 3D replays are running" in refused.json()["detail"]
             assert "SCRAPELAB_MAX_REPLAYS=1" in refused.json()["detail"]

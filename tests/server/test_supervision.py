@@ -12,10 +12,12 @@ import pytest
 
 from server.settings import Settings
 from tests.server.conftest import (
+    ESCALATION,
     EXECUTORS,
     STUCK_SCRAPE,
     Api,
     executor_settings,
+    kill_leftover_workers,
     local_only,
     make_settings,
     running_service,
@@ -112,9 +114,6 @@ def test_abort_during_training_saves_and_stops_with_no_process_left(service: Api
 
 
 def test_abort_of_an_experiment_stops_every_seed(settings: Settings) -> None:
-    # The grace of a service (10 s, then SIGTERM, then 5 s to SIGKILL), not this module's 3 + 3 s: on
-    # a busy machine a seed on Ray may take longer than 6 s to save, end and send its files back.
-    settings = settings.model_copy(update={"abort_grace_s": 10.0, "kill_grace_s": 5.0})
     with running_service(settings) as service:
         job = service.submit("train", {**TRAIN_LONG, "seeds": [0, 1], "workers": 2})
         service.wait(
@@ -172,21 +171,26 @@ def test_a_seed_that_dies_fails_with_its_reason_while_the_others_finish(service:
     assert finished["seed_0"]["steps"] == 700
 
 
-def test_a_worker_that_ignores_abort_is_terminated_then_killed(service: Api) -> None:
-    job = service.submit("scrape", STUCK_SCRAPE)
-    service.wait(job["id"], "needs_attention")
-    pgid = worker_pid(job, service.settings)
-    os.kill(pgid, signal.SIGSTOP)  # a hung worker: reads no command, handles no SIGTERM
+def test_a_worker_that_ignores_abort_is_terminated_then_killed(settings: Settings) -> None:
+    settings = settings.model_copy(update=ESCALATION)  # a stopped worker: the machine's load is no matter
     try:
-        assert service.post(job["id"], "abort").status_code == 200
-        done = service.wait(job["id"], "aborted", timeout=30)
+        with running_service(settings) as service:
+            job = service.submit("scrape", STUCK_SCRAPE)
+            service.wait(job["id"], "needs_attention")
+            pgid = worker_pid(job, service.settings)
+            os.kill(pgid, signal.SIGSTOP)  # a hung worker: reads no command, handles no SIGTERM
+            try:
+                assert service.post(job["id"], "abort").status_code == 200
+                done = service.wait(job["id"], "aborted", timeout=60)
+            finally:
+                with contextlib.suppress(ProcessLookupError):
+                    os.kill(pgid, signal.SIGCONT)
+            assert "SIGKILL" in done["exit_reason"]
+            signals = [e["message"] for e in service.events(job["id"]) if e["kind"] == "signal"]
+            assert [s.split()[0] for s in signals] == ["SIGTERM", "SIGKILL"]
+            assert wait_group_gone(pgid)
     finally:
-        with contextlib.suppress(ProcessLookupError):
-            os.kill(pgid, signal.SIGCONT)
-    assert "SIGKILL" in done["exit_reason"]
-    signals = [e["message"] for e in service.events(job["id"]) if e["kind"] == "signal"]
-    assert [s.split()[0] for s in signals] == ["SIGTERM", "SIGKILL"]
-    assert wait_group_gone(pgid)
+        kill_leftover_workers(settings)
 
 
 def test_a_killed_worker_is_marked_failed_within_seconds(service: Api) -> None:

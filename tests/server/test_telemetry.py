@@ -4,7 +4,10 @@ recording whose writer was killed, and Rerun's usage analytics, off."""
 
 from __future__ import annotations
 
+import contextlib
 import json
+import os
+import signal
 import subprocess
 import time
 import urllib.request
@@ -31,9 +34,12 @@ from tests.server.conftest import (
     STUCK_SCRAPE,
     TOKEN_SETTING,
     Api,
+    auth,
     kill_leftover_workers,
     make_settings,
     running_service,
+    wait_for,
+    worker_pid,
 )
 from tests.telemetry.conftest import record_and_kill, rerun_env, static_entities, temporal_rows, tiny_params
 from workflows.scraping.runner import run_scrape
@@ -128,13 +134,85 @@ def test_a_running_job_links_its_live_viewers_and_a_finished_one_its_replay(tmp_
         assert api.post(job["id"], "reset").status_code == 200
         done = api.wait(job["id"], "succeeded")
         assert "recording.rrd" in done["viewers"]["rerun"]  # now the recording, from this service
-        redirect = api.client.get(f"/api/jobs/{job['id']}/viser", follow_redirects=False)
+        # A replay is a process: started for a signed-in reader only, never for an anonymous one.
+        anonymous = api.client.get(f"/api/jobs/{job['id']}/viser", follow_redirects=False)
+        assert anonymous.status_code == 401 and "sign in to replay this run" in anonymous.json()["detail"]
+        assert api.client.get("/api/health").json()["replays"] == 0
+        redirect = api.client.get(f"/api/jobs/{job['id']}/viser", follow_redirects=False, headers=auth("viewer"))
         assert redirect.status_code == 307
         assert _answers(redirect.headers["location"])  # the replay, with its time slider
-        again = api.client.get(f"/api/jobs/{job['id']}/viser", follow_redirects=False)
+        again = api.client.get(f"/api/jobs/{job['id']}/viser", follow_redirects=False)  # anonymous: the one running
         assert again.headers["location"] == redirect.headers["location"]  # one replay per run, reused
         other = api.wait(api.submit("evaluate", {"episodes": 1})["id"], "succeeded")
         assert api.client.get(f"/api/jobs/{other['id']}/viser", follow_redirects=False).status_code == 409
+
+
+def _children(pid: int) -> list[int]:
+    """The processes whose parent is ``pid`` (from /proc)."""
+    found = []
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rpartition(")")[2].split()
+        except OSError:  # gone meanwhile
+            continue
+        if int(fields[1]) == pid:
+            found.append(int(stat.parent.name))
+    return found
+
+
+def _uses_tcp(pid: int) -> bool:
+    """Whether process ``pid`` holds a TCP socket (a live view does: viser listens, the live Rerun
+    stream connects to the service's viewer; the recorder writes a file only)."""
+    inodes = set()
+    for fd in Path(f"/proc/{pid}/fd").iterdir():
+        with contextlib.suppress(OSError):
+            target = os.readlink(fd)
+            if target.startswith("socket:["):
+                inodes.add(target[len("socket:[") : -1])
+    for table in ("/proc/net/tcp", "/proc/net/tcp6"):
+        with contextlib.suppress(OSError):
+            for line in Path(table).read_text().splitlines()[1:]:
+                if line.split()[9] in inodes:
+                    return True
+    return False
+
+
+@pytest.mark.process  # the worker's live viewers, held stopped
+def test_a_run_whose_live_views_hang_ends_by_itself_with_its_recording_whole(tmp_path: Path) -> None:
+    """A successful run's worker exits on its own, without the supervisor's SIGTERM, whatever its
+    live views do: here both (the live Rerun stream and the viser view) are held stopped, as a
+    loaded machine can hold a viewer that is still starting, or as a viewer hangs. Only a preview is
+    lost: the recording holds every control step."""
+    settings: Settings = make_settings(
+        tmp_path / "data", rerun_viewer=True, viser_view=True, rerun_grpc_port=free_port(), rerun_web_port=free_port()
+    )
+    with running_service(settings) as api:
+        job = api.wait(api.submit("scrape", STUCK_SCRAPE)["id"], "needs_attention")
+        worker = worker_pid(job, settings)
+        children = _children(worker)
+        live = wait_for(
+            lambda: (found := [pid for pid in children if _uses_tcp(pid)]) and len(found) == 2 and found,
+            120,
+            "the live views' sockets",
+        )
+        assert len(children) == 3, children  # the recorder and two live views
+        for pid in live:
+            os.kill(pid, signal.SIGSTOP)
+        assert api.post(job["id"], "reset").status_code == 200
+        api.wait(job["id"], "succeeded")
+        # Generous: the worker's own bound on its views is what counts, not the machine's speed.
+        events = wait_for(
+            lambda: (seen := api.events(job["id"])) and "worker_exited" in {e["kind"] for e in seen} and seen,
+            300,
+            "the worker's exit",
+        )
+        assert not [e for e in events if e["kind"] == "signal"], events  # it exited by itself
+        done = api.job(job["id"])
+        assert done["exit_code"] == 0
+        assert not [pid for pid in live if Path(f"/proc/{pid}").exists()]  # stopped by the worker, not left behind
+        recording = settings.jobs_dir.resolve() / job["id"] / RECORDING
+        assert _verify(recording, tmp_path).returncode == 0
+        assert temporal_rows(recording)[paths.FORCE] == done["result"]["control_steps"]
 
 
 def _verify(path: Path, tmp_path: Path) -> subprocess.CompletedProcess[str]:

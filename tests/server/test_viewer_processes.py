@@ -127,7 +127,8 @@ class Service:
 
     def replay(self, job_id: str) -> Identity:
         """Open the finished run's 3D view: a replay process of the service's, on a port of its own."""
-        response = httpx.get(f"{self.process.url}/api/jobs/{job_id}/viser", follow_redirects=False, timeout=90)
+        url = f"{self.process.url}/api/jobs/{job_id}/viser"
+        response = httpx.get(url, follow_redirects=False, timeout=90, headers=auth("viewer"))
         assert response.status_code == 307, response.text
         replay = listener(int(response.headers["location"].rstrip("/").rsplit(":", 1)[1]))
         self.seen.append(replay)

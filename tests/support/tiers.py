@@ -17,6 +17,9 @@ worker processes, as a chemist's service runs them.
 
 from __future__ import annotations
 
+from pathlib import Path
+from typing import Any
+
 SLOW = ("browser", "ray", "franka", "process", "training")
 BY_FIXTURE = {
     "browser": {"playwright"},
@@ -27,3 +30,18 @@ PROCESS_EXECUTOR_TIERS = ("process", "browser")
 
 # Set before each test's fixtures by tests/conftest.py: the executor make_settings() defaults to.
 default_executor = "inline"
+
+
+def worker_group(item: Any) -> str:
+    """Which tests share a worker of a parallel run (``pytest -n 2``, ``--dist loadgroup``): those that
+    share a fixture wider than a test. The dashboard's tests share the e2e package's service, the Ray
+    tests the server package's cluster, the rig's own tests their rig; any other test stays with its
+    module, whose module-wide fixtures are then made once."""
+    parts = Path(str(item.path)).parts
+    if "e2e" in parts:
+        return "e2e"
+    if item.get_closest_marker("ray"):
+        return "ray"
+    if "franka" in parts and "robots" in parts:
+        return "robots-franka"
+    return item.nodeid.split("::", 1)[0]

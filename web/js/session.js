@@ -9,6 +9,14 @@ const listeners = new Set();
 
 export const currentUser = () => me;
 export const canWrite = () => Boolean(me.can_write);
+/** A reader with a token or a session (the service starts some things, a 3D replay, only for one). */
+export const isSignedIn = () => me.who !== "anonymous";
+let signInDialog = null;
+
+/** The sign-in dialog, opened from a page that asks the reader to sign in. */
+export function askToSignIn() {
+  if (signInDialog) openSignIn(signInDialog);
+}
 
 /** Call fn now and whenever the signed-in user changes; returns an unsubscribe function. */
 export function onUserChange(fn) {
@@ -59,6 +67,7 @@ export function signOut() {
 
 /** The header's corner: who you are, and sign in / sign out. */
 export function mountUserBox(box, dialog) {
+  signInDialog = dialog;
   onUserChange((user) => {
     const signedIn = Boolean(getToken());
     fill(

@@ -31,6 +31,11 @@ logger = logging.getLogger(__name__)
 
 RECORDING = "recording.rrd"
 LIVE_FRAMES_PER_S = 30.0
+# How long a live view may take to close at the run's end (a viser view stops its server in a
+# second or so, a live Rerun stream drains for at most LIVE_DRAIN_S) before it is killed: it is a
+# preview, the recording holds the whole run, and the worker must exit well within the supervisor's
+# patience (server/jobs/supervisor.py LINGER_S) whatever a loaded machine does to a viewer's start.
+LIVE_CLOSE_S = 10.0
 
 
 class RunTelemetry:
@@ -38,7 +43,7 @@ class RunTelemetry:
 
     :meth:`finish_recording` closes the recording alone: ``recording.rrd`` is then complete, with
     its footer, while the live views still show the end of the run. They close with the ``with``
-    block (a viser view takes a second or more to stop its server).
+    block (a viser view takes a second or more to stop its server), each within LIVE_CLOSE_S.
     """
 
     def __init__(self, recording: SubprocessConsumer, live: list[SubprocessConsumer]) -> None:
@@ -80,11 +85,17 @@ def run_telemetry(
     try:
         grpc_url = job_environ.get("SCRAPELAB_RERUN_GRPC")
         if grpc_url:
-            live.append(SubprocessConsumer(RECORDER, None, scene=scene, grpc_url=grpc_url, wait=False, **options))
+            live.append(
+                SubprocessConsumer(
+                    RECORDER, None, scene=scene, grpc_url=grpc_url, wait=False, close_within=LIVE_CLOSE_S, **options
+                )
+            )
         port = job_environ.get("SCRAPELAB_VISER_PORT")
         if port:  # a 3D view is a convenience: one that cannot start is logged, and the run goes on
             host = job_environ.get("SCRAPELAB_VISER_HOST", "127.0.0.1")
-            live.append(SubprocessConsumer(VIEW, scene, host=host, port=int(port), wait=False))
+            live.append(
+                SubprocessConsumer(VIEW, scene, host=host, port=int(port), wait=False, close_within=LIVE_CLOSE_S)
+            )
     except BaseException:
         close_all([recording, *live])
         raise

@@ -68,7 +68,7 @@ _CHILD = "import sys; from workflows.telemetry.subprocess_host import host; host
 _PACKAGE_ROOT = str(Path(__file__).resolve().parents[2])  # where ``workflows`` can be imported from
 
 RECORDER = "workflows.telemetry.rerun_recording:RerunRecorder"
-LIVE_DRAIN_S = 10.0  # at most this long, after its close, for a recorder's live stream to send the rest
+LIVE_DRAIN_S = 5.0  # at most this long, after its close, for a recorder's live stream to send the rest
 VIEW = "workflows.telemetry.viser_view:ViserView"
 
 Factory = Callable[..., BackgroundConsumer] | str
@@ -199,6 +199,7 @@ class SubprocessConsumer:
         max_backlog_bytes: int = 8 << 20,
         pipe_bytes: int = PIPE_BYTES,
         wait: bool = True,
+        close_within: float = 60.0,
         **kwargs: Any,
     ) -> None:
         named = factory.rpartition(":")[2] if isinstance(factory, str) else getattr(factory, "__name__", "consumer")
@@ -207,6 +208,7 @@ class SubprocessConsumer:
         self.busy_s = 0.0
         self.info: dict[str, Any] = {}
         self.error: str | None = None  # why the child could not build its consumer
+        self.close_within = close_within  # close_all's bound for this one (a live view's is short)
         self._batch: list[Message] = []
         self._backlog = bytearray()  # frames the pipe has not taken yet
         self._batch_interval_s = batch_interval_s
@@ -274,13 +276,14 @@ class SubprocessConsumer:
             self._ready = True
         return True
 
-    def ready(self) -> SubprocessConsumer:
+    def ready(self, timeout: float = _START_TIMEOUT_S) -> SubprocessConsumer:
         """Wait until the child has built its consumer (``info`` is then filled in); raises
-        RuntimeError if it could not. Several consumers start at once when made with ``wait=False``
-        and their set-up (imports, meshes) overlaps; the run need not wait for any of them."""
+        RuntimeError if it could not (within ``timeout`` seconds: it is then killed). Several
+        consumers start at once when made with ``wait=False`` and their set-up (imports, meshes)
+        overlaps; the run need not wait for any of them."""
         with self._start_lock:
-            if not self._check_started(_START_TIMEOUT_S):
-                self.error = f"it did not start within {_START_TIMEOUT_S:.0f} s"
+            if not self._check_started(timeout):
+                self.error = f"it did not start within {timeout:.0f} s"
                 self._child_gone = True
                 self.process.kill()
         if self.error is not None:
@@ -352,16 +355,18 @@ class SubprocessConsumer:
         """Write what is left and tell the child the run is over; returns once its consumer has
         closed (a recorder's file is then complete, footer and all) and said so, while the child's
         interpreter still exits (half a second more): :meth:`close` waits for that too."""
+        deadline = time.monotonic() + timeout
         if not self._closed:
             with contextlib.suppress(RuntimeError):  # it never started (logged): nothing to finish
-                self.ready()  # a run shorter than the child's start waits for it here, at its end
+                # A run shorter than the child's start waits for it here, at its end (within the
+                # close's bound: a child still starting after it is killed).
+                self.ready(timeout)
         with self._lock:
             if self._closed:
                 return
             self._closed = True
             if self._batch:
                 self._send()
-        deadline = time.monotonic() + timeout
         self._backlog += _END
         while self._backlog and not self._child_gone:
             self._drain()
@@ -384,7 +389,7 @@ class SubprocessConsumer:
         try:
             self.process.wait(timeout=max(deadline - time.monotonic(), 1.0))
         except subprocess.TimeoutExpired:
-            logger.warning("%s still running after close; killing it", self.name)
+            logger.warning("%s still running %.0f s after its close began; killing it", self.name, timeout)
             self.process.kill()
             self.process.wait(timeout=5)
         self._reply.close()
@@ -401,9 +406,12 @@ class SubprocessConsumer:
 
 def close_all(consumers: list[SubprocessConsumer], timeout: float = 60.0) -> None:
     """Close several consumers side by side (each child finishes its file or stops its server in
-    about a second: together that is a second, not one per child)."""
+    about a second: together that is a second, not one per child), each within ``timeout`` or its
+    own ``close_within``, whichever is shorter."""
     closers = [
-        threading.Thread(target=consumer.close, args=(timeout,), name=f"close-{consumer.name}")
+        threading.Thread(
+            target=consumer.close, args=(min(timeout, consumer.close_within),), name=f"close-{consumer.name}"
+        )
         for consumer in consumers
     ]
     for closer in closers:

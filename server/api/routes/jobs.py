@@ -19,6 +19,7 @@ from sqlalchemy.exc import OperationalError, SQLAlchemyError
 from server.api.deps import OperatorDep, SessionDep, SettingsDep, SupervisorDep, ViewerDep
 from server.api.errors import SUBMIT_ERRORS, storage_error
 from server.api.responses import AUTH, CONFLICT, NOT_FOUND, UNAVAILABLE
+from server.auth import ANONYMOUS
 from server.jobs import channel, trained_policies
 from server.jobs.broadcast import ALL_JOBS
 from server.jobs.metrics import job_metrics
@@ -308,13 +309,14 @@ def download_recording(session: SessionDep, _: ViewerDep, job_id: str) -> FileRe
     "/{job_id}/viser",
     status_code=status.HTTP_307_TEMPORARY_REDIRECT,
     response_class=RedirectResponse,
-    responses={**NOT_FOUND, **CONFLICT},
+    responses={**NOT_FOUND, **CONFLICT, **UNAVAILABLE},
 )
-def open_viser(request: Request, session: SessionDep, _: ViewerDep, job_id: str) -> RedirectResponse:
+def open_viser(request: Request, session: SessionDep, principal: ViewerDep, job_id: str) -> RedirectResponse:
     """To the 3D view of a scraping run: live while it runs, a replay (started now) once it has ended.
 
-    A replay is a process of its own: at most ``SCRAPELAB_MAX_REPLAYS`` run at once (503 beyond,
-    saying so)."""
+    A replay is a process of its own: it is started only for a signed-in reader (a token, or the
+    dashboard's sign-in; an anonymous one is shown a replay already running, else 401), and at most
+    ``SCRAPELAB_MAX_REPLAYS`` run at once (503 beyond, saying so)."""
     job = get_job(session, job_id)
     viewers = request.app.state.viewers
     host = viewers.public_host
@@ -325,7 +327,15 @@ def open_viser(request: Request, session: SessionDep, _: ViewerDep, job_id: str)
     if JobState(job.state) not in TERMINAL or not (Path(job.run_dir) / channel.MESSAGES).exists():
         raise IllegalTransition(f"job {job_id} is {job.state}: nothing to show yet")
     try:
-        port = viewers.replay(job)
+        port = viewers.replay(job, may_start=principal is not ANONYMOUS)
+    except LookupError as err:
+        raise HTTPException(
+            status.HTTP_401_UNAUTHORIZED,
+            "sign in to replay this run: a finished run's 3D replay is a process of the service's own, "
+            "started only for a signed-in reader (send an API token as Authorization: Bearer <token>, "
+            "or sign in on the dashboard)",
+            {"WWW-Authenticate": "Bearer"},
+        ) from err
     except RuntimeError as err:
         raise HTTPException(status.HTTP_503_SERVICE_UNAVAILABLE, str(err)) from err
     return RedirectResponse(f"http://{host}:{port}/", status_code=status.HTTP_307_TEMPORARY_REDIRECT)

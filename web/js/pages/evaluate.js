@@ -81,5 +81,6 @@ export async function evaluatePage(root, job) {
     stream?.close();
     actions.dispose();
     alerts.dispose();
+    viewers.dispose();
   };
 }

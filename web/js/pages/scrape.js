@@ -353,6 +353,7 @@ export async function scrapePage(root, job) {
     stream?.close();
     actions.dispose();
     alerts.dispose();
+    viewers.dispose();
   };
 }
 

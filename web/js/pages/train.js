@@ -156,6 +156,7 @@ export async function trainPage(root, job) {
     stream?.close();
     actions.dispose();
     alerts.dispose();
+    viewers.dispose();
   };
 }
 

@@ -9,6 +9,7 @@
 // out of it again (`guardFocus`).
 
 import { fill, h } from "../dom.js";
+import { askToSignIn, isSignedIn, onUserChange } from "../session.js";
 
 const FINISHED = ["succeeded", "failed", "aborted"];
 
@@ -37,7 +38,9 @@ export function viewersCard(job) {
   function render(next) {
     const viewers = next.viewers || {};
     const finished = FINISHED.includes(next.state);
-    const key = JSON.stringify([viewers.viser, viewers.rerun, viewers.recording, finished, open]);
+    // A finished run's 3D replay is a process the service starts for a signed-in reader only.
+    const replayLocked = Boolean(finished && viewers.viser && !isSignedIn());
+    const key = JSON.stringify([viewers.viser, viewers.rerun, viewers.recording, finished, open, replayLocked]);
     if (key === shown) return; // re-creating an iframe would reload the viewer
     shown = key;
     for (const dispose of guards.splice(0)) dispose();
@@ -48,9 +51,10 @@ export function viewersCard(job) {
     toggle.textContent = open ? "Hide 3D view" : "Show 3D view";
     toggle.setAttribute("aria-expanded", String(open));
     note.hidden = open;
-    if (viewers.viser) embeds.push(embed("viser", viewers.viser, finished ? "3D replay (viser): drag the time slider to go through the run" : "Live 3D view (viser)", open));
+    if (replayLocked) embeds.push(signInToReplay());
+    else if (viewers.viser) embeds.push(embed("viser", viewers.viser, finished ? "3D replay (viser): drag the time slider to go through the run" : "Live 3D view (viser)", open));
     if (viewers.rerun) embeds.push(embed("rerun", viewers.rerun, finished ? "Rerun viewer: the recording of the run" : "Rerun viewer, live", open));
-    if (open) for (const figure of embeds) guards.push(guardFocus(figure.querySelector("iframe"), toggle));
+    if (open) for (const frame of embeds.map((figure) => figure.querySelector("iframe")).filter(Boolean)) guards.push(guardFocus(frame, toggle));
     if (viewers.recording) {
       parts.push(
         h(
@@ -79,7 +83,30 @@ export function viewersCard(job) {
   }
 
   update(job);
-  return { el, update };
+  const unsubscribe = onUserChange(() => {
+    shown = null;
+    render(current);
+  });
+  const dispose = () => {
+    unsubscribe();
+    for (const stop of guards.splice(0)) stop();
+  };
+  return { el, update, dispose };
+}
+
+/** In place of a finished run's 3D replay for a reader who has not signed in. */
+function signInToReplay() {
+  return h(
+    "figure",
+    { class: "viewer", "data-viewer": "viser", "data-testid": "replay-needs-sign-in" },
+    h("figcaption", {}, "3D replay (viser)"),
+    h(
+      "p",
+      { class: "note" },
+      "Sign in to replay this run in 3D: the service starts a replay (a process of its own) for a signed-in reader only. ",
+      h("button", { type: "button", class: "secondary", onclick: askToSignIn }, "Sign in"),
+    ),
+  );
 }
 
 /** A viewer: its title and "open in a new tab" link, and its frame once the viewers are shown. */
