@@ -17,8 +17,8 @@ The web process never imports Ray: it speaks to a driver of its own (ray_driver.
 from __future__ import annotations
 
 import json
-import os
 import logging
+import os
 import select
 import signal
 import subprocess
