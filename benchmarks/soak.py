@@ -61,6 +61,11 @@ RIG_ACTIONS = {"kill_rig": 0.3}
 RAY_ACTIONS = {"kill_node": 0.2}
 # --long-lives: restarts every few minutes instead of every half minute, for the memory check
 LONG_LIVES = {**ACTIONS, "restart": 0.05, "crash": 0.05}
+# ERROR lines of the service's log that a cause of the soak's explains (the operator is told the
+# same in the job's record): a job's files lost with its node, a robot job with its node gone.
+EXPLAINED_ERRORS = {
+    "kill_node": ("could not be copied back from its node", "no node of the Ray cluster holds robot"),
+}
 # What a failed job's reason says when the soak gave it that cause (a job may have had several).
 CAUSES = {
     "kill_worker": ("SIGKILL", "killed", "left no exit record", "no heartbeat"),
@@ -356,6 +361,9 @@ def main(argv: list[str]) -> int:
     problems += [f"left over: {line}" for line in orphans]
     log = (root / "service.log").read_text(errors="replace")
     errors = [line for line in log.splitlines() if line.startswith("ERROR") or "Traceback" in line]
+    explainable = [pattern for action in done for pattern in EXPLAINED_ERRORS.get(action, ())]
+    explained = [line for line in errors if any(pattern in line for pattern in explainable)]
+    errors = [line for line in errors if line not in explained]
     problems += [f"log: {line[:200]}" for line in errors[:10]]
     lives = []
     for life in service.lives:
@@ -387,6 +395,7 @@ def main(argv: list[str]) -> int:
         "rss_mib_first_and_last_life": [settled_all[0], settled_all[-1]] if settled_all else None,
         "lives": lives,
         "log_errors": len(errors),
+        "log_errors_explained": dict(Counter(next(p for p in explainable if p in line) for line in explained)),
         "leftover_processes": len(orphans),
         "problems": problems,
         "ok": not problems,

@@ -160,6 +160,35 @@ def test_an_experiments_seeds_run_on_both_nodes_and_are_aggregated(tmp_path: Pat
         assert shipped.content == api.client.get(f"/api/jobs/{job['id']}/files/seed_2/policy.zip").content
 
 
+def _runs_a_seed(node: Any) -> bool:
+    """Whether a seed of an experiment (a ``scrapelab train`` process) runs in ``node``'s directory."""
+    marker = str(node.temp_dir)
+    for entry in Path("/proc").iterdir():
+        try:
+            cmdline = (entry / "cmdline").read_bytes().decode(errors="replace").split("\0")
+        except OSError:
+            continue
+        if "scrapelab.cli" in cmdline and "train" in cmdline and any(arg.startswith(marker) for arg in cmdline):
+            return True
+    return False
+
+
+def test_an_experiment_whose_node_is_lost_fails_saying_node_lost(tmp_path: Path, ray_cluster: Any) -> None:
+    """A node that ran seeds of an experiment (or the experiment's own worker) dies: the job fails
+    naming the lost node, not as a worker that stopped responding."""
+    (node,) = ray_cluster.add_nodes({"seed-node": []})
+    settings = make_settings(
+        tmp_path / "data", executor="ray", ray_address=ray_cluster.address, ray_auth_token=ray_cluster.token
+    )
+    with running_service(settings) as api:
+        job = api.submit("train", {**TINY, "steps": 1_000, "seeds": [0, 1, 2, 3]})
+        wait_for(lambda: _runs_a_seed(node), 300, "a seed on the node to lose")
+        node.kill()
+        done = api.wait(job["id"], "failed", timeout=900)  # the other seeds train to their end first
+    assert "node lost" in done["exit_reason"], done["exit_reason"]
+    assert "heartbeat" not in done["exit_reason"], done["exit_reason"]
+
+
 def test_the_loopback_cluster_admits_only_a_client_with_its_token(ray_cluster: Any) -> None:
     """Ray's servers listen on every interface whatever ``--node-ip-address`` says, so the loopback
     cluster runs with Ray's token authentication: a client without its token is refused (the

@@ -21,6 +21,7 @@ from tests.server.conftest import (
     local_only,
     make_settings,
     running_service,
+    wait_for,
     wait_group_gone,
     worker_pid,
 )
@@ -97,6 +98,17 @@ def test_abort_during_scraping_stops_the_run_safely_and_leaves_no_process(servic
     kinds = _kinds(service, job["id"])
     assert kinds.index("abort_requested") < kinds.index("abort")  # the run itself retreated and stopped
     assert "signal" not in kinds  # cooperative: no signal was needed
+
+
+def test_abort_of_an_evaluation_names_the_operator_not_the_signal(service: Api) -> None:
+    """An evaluation stops on SIGTERM alone (the escalation's, at once): its end names who aborted it."""
+    job = service.submit("evaluate", {"episodes": 1_000})
+    # Its recording is begun once the run has set its SIGTERM handler (before, a SIGTERM kills it).
+    recording = service.settings.jobs_dir.resolve() / job["id"] / "recording.rrd"
+    wait_for(recording.exists, 120, "the evaluation's recording")
+    assert service.post(job["id"], "abort").status_code == 200
+    done = service.wait(job["id"], "aborted", timeout=60)
+    assert done["exit_reason"] == "aborted by olive (its worker was sent SIGTERM)", done["exit_reason"]
 
 
 def test_abort_during_training_saves_and_stops_with_no_process_left(service: Api) -> None:
