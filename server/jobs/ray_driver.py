@@ -119,6 +119,9 @@ class Driver:
         try:
             inputs = job_inputs(job)  # read here, on the service's machine, for the node
             return str(ray.get(host.start.remote(job, env, inputs), timeout=place_timeout_s))
+        except RayActorError as err:  # its node died under it as it started (or its host did)
+            self.hosts.pop(job_id, None)
+            raise RuntimeError(f"the job's Ray host died as it started the worker: {lost_reason(err)}") from None
         except GetTimeoutError:
             ray.kill(host, no_restart=True)
             self.hosts.pop(job_id, None)
@@ -226,8 +229,11 @@ def serve(driver: Driver, requests: BinaryIO, answers: BinaryIO) -> None:
             answer = {"ok": False, "gone": True, "error": str(err)}
         except Exception as err:  # the request's failure, not the driver's: the next one is served
             answer = {"ok": False, "gone": False, "error": f"{type(err).__name__}: {err}"}
-        answers.write(json.dumps(answer, default=str).encode() + b"\n")
-        answers.flush()
+        try:
+            answers.write(json.dumps(answer, default=str).encode() + b"\n")
+            answers.flush()
+        except BrokenPipeError:  # the service has gone (killed mid-request): so does its driver
+            return
 
 
 def main(argv: list[str]) -> int:

@@ -965,12 +965,16 @@ def died_reason(died: str, tail: str, run_dir: Path) -> str:
 _EXCEPTION_LINE = re.compile(r"^[A-Za-z_][\w.]*(Error|Exception|Exit|Interrupt|Unreachable)\b.*")
 
 
-_BY_SIGNAL = re.compile(r"\b(?:aborted|stopped) by signal (SIG[A-Z]+)")
+_BY_SIGNAL = re.compile(r"\b(?:(?:aborted|stopped) by signal|stopped: signal) (SIG[A-Z]+)")
 
 
 def operators_abort(reason: str, by: str) -> str:
-    """A run's own "aborted by signal SIGTERM" (a scraping run's) or "stopped by signal SIGTERM" (an
-    evaluation's, which stops on the signal alone), where that signal was this supervisor's
-    escalation of an operator's abort: the operator is who aborted it (the run had not read the
-    command yet, or reads none)."""
-    return _BY_SIGNAL.sub(lambda found: f"aborted by {by} (its worker was sent {found.group(1)})", reason, count=1)
+    """The reason of a job its operator ``by`` aborted, naming them, whatever the run said of its end.
+
+    A run's own "aborted by signal SIGTERM" (a scraping run's), "stopped by signal SIGTERM" (an
+    evaluation's, which stops on the signal alone) or "stopped: signal SIGTERM" (a training's), where
+    that signal was this supervisor's escalation of the abort, becomes "aborted by <by> (its worker
+    was sent SIGTERM)"; any other ("stopped: stop requested", a training that saved and stopped on
+    its STOP file) is kept after the operator's name."""
+    named = _BY_SIGNAL.sub(lambda found: f"aborted by {by} (its worker was sent {found.group(1)})", reason, count=1)
+    return named if f"aborted by {by}" in named else f"aborted by {by} ({reason})"

@@ -117,7 +117,7 @@ def test_abort_during_training_saves_and_stops_with_no_process_left(service: Api
     pgid = worker_pid(job, service.settings)
     assert service.post(job["id"], "abort").status_code == 200
     done = service.wait(job["id"], "aborted", timeout=60)
-    assert "stop" in done["exit_reason"]
+    assert done["exit_reason"] == "aborted by olive (stopped: stop requested)", done["exit_reason"]
     assert done["result"]["end"] == "stopped" and 100 < done["result"]["steps"] < 50_000
     assert wait_group_gone(pgid)
     assert "signal" not in _kinds(service, job["id"])  # the abort command stopped it: no signal was needed
@@ -137,6 +137,7 @@ def test_abort_of_an_experiment_stops_every_seed(settings: Settings) -> None:
         pgid = worker_pid(job, service.settings)
         assert service.post(job["id"], "abort").status_code == 200
         done = service.wait(job["id"], "aborted", timeout=90)
+    assert done["exit_reason"] == "aborted by olive (stopped on request)", done["exit_reason"]
     assert done["result"] is not None, done["exit_reason"]
     assert set(done["result"]["exit_codes"]) == {"0", "1"}
     assert wait_group_gone(pgid)

@@ -186,6 +186,13 @@ def test_a_run_whose_live_views_hang_ends_by_itself_with_its_recording_whole(tmp
     settings: Settings = make_settings(
         tmp_path / "data", rerun_viewer=True, viser_view=True, rerun_grpc_port=free_port(), rerun_web_port=free_port()
     )
+    try:
+        _live_views_held_stopped(settings, tmp_path)
+    finally:
+        kill_leftover_workers(settings)  # and their children, stopped or not, if the test failed
+
+
+def _live_views_held_stopped(settings: Settings, tmp_path: Path) -> None:
     with running_service(settings) as api:
         job = api.wait(api.submit("scrape", STUCK_SCRAPE)["id"], "needs_attention")
         worker = worker_pid(job, settings)
