@@ -122,4 +122,6 @@ def sign_in_as(page: Any, role: str) -> None:
 
 def screenshot(page: Any, name: str) -> None:
     SCREENSHOTS.mkdir(parents=True, exist_ok=True)
-    page.screenshot(path=str(SCREENSHOTS / f"{name}.png"), full_page=True)
+    # An artifact for people, not an assertion: a page with live WebGL frames may take long to
+    # capture on a loaded machine (software rendering), so its bound is generous.
+    page.screenshot(path=str(SCREENSHOTS / f"{name}.png"), full_page=True, timeout=180_000)

@@ -108,7 +108,9 @@ def test_abort_a_training_job(page: Any, service: Service) -> None:
     page.get_by_test_id("abort").click()
     page.locator("#dialog").get_by_test_id("confirm").click()
     expect(page.get_by_test_id("state")).to_have_text("aborted", timeout=RUN_TIMEOUT)
-    expect(page.get_by_test_id("event-log").locator("li", has_text="abort")).to_contain_text("olive")
+    log = page.get_by_test_id("event-log")
+    expect(log.locator("li", has_text="abort requested by olive")).to_be_visible()
+    expect(log.locator("li", has_text="aborted by olive (stopped: stop requested)")).to_be_visible()  # the end says who
     expect(page.get_by_test_id("abort")).to_be_hidden()
     screenshot(page, "training-aborted")
 
