@@ -105,6 +105,11 @@ class SeedHost:
         shutil.rmtree(self.run_dir, ignore_errors=True)
 
 
+# A seed's node that does not answer this long is taken as lost (Ray marks a dead node within its
+# health checks, ~30 s by default), if Ray has not said so first.
+UNANSWERED_LOST_S = 120.0
+
+
 class RaySeed:
     """A seed on the cluster, as the experiment sees a seed's process: ``poll()`` for its exit code."""
 
@@ -117,10 +122,11 @@ class RaySeed:
         self._code: int | None = None
         self._synced = float("-inf")
         self._stop_sent = False
+        self._unanswered_since: float | None = None  # its actor unavailable since (monotonic)
 
     def poll(self) -> int | None:
         import ray
-        from ray.exceptions import RayActorError
+        from ray.exceptions import ActorUnavailableError, RayActorError
 
         if self._code is not None:
             return self._code
@@ -131,6 +137,7 @@ class RaySeed:
                 ray.get(self.actor.stop.remote())
                 self._stop_sent = True
             code = ray.get(self.actor.poll.remote())
+            self._unanswered_since = None
             if code is None:
                 if time.monotonic() - self._synced >= SYNC_PERIOD_S:
                     self._copy(list(LIVE_FILES))
@@ -140,6 +147,16 @@ class RaySeed:
             ray.get(self.actor.remove.remote())
             ray.kill(self.actor)
             self._code = int(code)
+        except ActorUnavailableError as err:
+            # Its node does not answer: killed, or only slow. Ray finds a dead node out within its
+            # health checks, and the next call then says "node has died"; until then it is asked again.
+            now = time.monotonic()
+            if self._unanswered_since is None:
+                self._unanswered_since = now
+            if now - self._unanswered_since < UNANSWERED_LOST_S:
+                return None
+            self.failure = f"node lost: its Ray node has not answered for {UNANSWERED_LOST_S:.0f} s ({str(err)[:160]})"
+            self._code = -1
         except RayActorError as err:
             text = str(err)
             lost = "node has died" in text or "NODE_DIED" in text
