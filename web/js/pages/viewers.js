@@ -83,10 +83,7 @@ export function viewersCard(job) {
   }
 
   update(job);
-  const unsubscribe = onUserChange(() => {
-    shown = null;
-    render(current);
-  });
+  const unsubscribe = onUserChange(() => render(current)); // signing in unlocks a finished run's replay
   const dispose = () => {
     unsubscribe();
     for (const stop of guards.splice(0)) stop();
