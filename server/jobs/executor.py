@@ -23,6 +23,11 @@ from server.jobs import channel
 from server.jobs.transport import JobDirectory, Transport
 
 
+class ExecutorUnavailable(RuntimeError):
+    """The executor cannot answer now (its cluster or a worker's host is slow or cut off): the
+    supervisor asks again later; it is not a fault of the job's record, nor a bug to trace."""
+
+
 @dataclass(frozen=True)
 class ExitStatus:
     code: int | None  # the exit code, or None when it died of a signal or is unknown

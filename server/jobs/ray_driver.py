@@ -87,6 +87,8 @@ class Driver:
             return ray.get(getattr(host, method).remote(*args), timeout=timeout)
         except ActorUnavailableError as err:  # its node does not answer (yet): not known to be dead
             raise Unreachable(f"the Ray host of job {job_id} does not answer: {err}") from err
+        except GetTimeoutError:  # its host (or its node) is too slow or stopped: not known to be dead
+            raise Unreachable(f"the Ray host of job {job_id} did not answer within {timeout:.0f} s") from None
         except RayActorError as err:
             self.hosts.pop(job_id, None)
             self.died[job_id] = lost_reason(err)  # a dead actor's name is gone: its cause is kept here

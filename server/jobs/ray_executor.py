@@ -29,7 +29,7 @@ from pathlib import Path
 from typing import Any
 
 from server.jobs import channel
-from server.jobs.executor import ExitStatus
+from server.jobs.executor import ExecutorUnavailable, ExitStatus
 from server.jobs.transport import JobDirectory
 from workflows.messages import Command, to_wire
 
@@ -48,7 +48,7 @@ def auth_environ(token: str) -> dict[str, str]:
     return {"RAY_AUTH_MODE": "token", "RAY_AUTH_TOKEN": token}
 
 
-class RayUnavailable(RuntimeError):
+class RayUnavailable(ExecutorUnavailable):
     """The driver could not reach the cluster (or did not answer in time)."""
 
 
@@ -175,7 +175,17 @@ class RayExecutor:
         return RayWorker(self, job_id, str(worker_id), run_dir)
 
     def attach(self, worker_id: str, run_dir: Path) -> RayWorker | None:
-        found = self.driver.request("attach", job_id=run_dir.name)
+        try:
+            found = self.driver.request("attach", job_id=run_dir.name)
+        except RayUnavailable as err:
+            if not worker_id:
+                raise  # which worker, if any, is not known yet: the supervisor asks again
+            # Its host does not answer now (a slow or cut-off node): the recorded worker is followed,
+            # and its poll says when it ended, or takes it as lost after UNREACHABLE_LOST_S.
+            logger.warning(
+                "job %s: its Ray host does not answer (%s): following worker %s", run_dir.name, err, worker_id
+            )
+            return RayWorker(self, run_dir.name, worker_id, run_dir)
         if found is None:
             return None
         return RayWorker(self, run_dir.name, str(found), run_dir)

@@ -47,7 +47,7 @@ from sqlalchemy.orm.exc import StaleDataError
 
 from server.jobs import channel, leases
 from server.jobs.broadcast import ALL_JOBS, Broadcaster
-from server.jobs.executor import Executor, ExitStatus, WorkerHandle
+from server.jobs.executor import Executor, ExecutorUnavailable, ExitStatus, WorkerHandle
 from server.jobs.lock import StoreLock
 from server.jobs.states import ACTIVE, TERMINAL, IllegalTransition, JobState
 from server.jobs.store import add_event, change_details, transition
@@ -90,6 +90,7 @@ UPKEEP_PERIOD_S = 10.0
 LOCK_CHECK_S = 1.0
 MAX_BACKOFF_S = 5.0
 ERROR_LOG_PERIOD_S = 60.0
+REATTACH_RETRY_S = 10.0  # a job not re-attached (its executor did not answer) is tried again this often
 OPERATOR_TRIES = 8
 MAX_WAITING_REASONS = 500  # queued robot jobs whose waiting reason is kept current, oldest first
 
@@ -179,6 +180,7 @@ class Supervisor:
         self._written: dict[str, float] = {}
         self._linger: dict[str, int] = {}  # ended jobs whose worker still runs: signals sent so far
         self._troubles: dict[str, _JobTrouble] = {}
+        self._unattached: dict[str, float] = {}  # left running, not re-attached yet: when to try again
         self._unreadable: dict[str, set[str]] = {}  # per job: why messages were skipped (recorded once)
         # Recordings checked (and repaired) off this thread: `rerun rrd verify` takes a fraction of a second.
         self._recording_checks = ThreadPoolExecutor(1, thread_name_prefix="recording-check")
@@ -271,6 +273,7 @@ class Supervisor:
             self._active = False
             for table in self._per_job():
                 table.clear()
+            self._unattached.clear()
 
     def _loop(self) -> None:
         while not self._stopping.is_set():
@@ -320,7 +323,7 @@ class Supervisor:
             with self.sessions() as session:
                 active = session.scalars(select(Job.id).where(Job.state.in_([s.value for s in ACTIVE]))).all()
             for job_id in active:
-                self._guarded(job_id, self._reattach)
+                self._reattach_guarded(job_id)
             self._check_leases()
 
     def tick(self) -> bool:
@@ -329,6 +332,10 @@ class Supervisor:
             if not self._active:
                 return True
             ok = True
+            now = time.monotonic()
+            for job_id, due in list(self._unattached.items()):  # their executor did not answer on re-attaching
+                if now >= due:
+                    ok = self._reattach_guarded(job_id) and ok
             for job_id in list(self._handles):
                 ok = self._guarded(job_id, self._follow) and ok
             ok = self._launch_queued() and ok
@@ -339,6 +346,15 @@ class Supervisor:
             else:
                 self._failed_ticks += 1
             return ok
+
+    def _reattach_guarded(self, job_id: str) -> bool:
+        """Re-attach to a job left running; one that could not be (its executor did not answer, its
+        store refused) is tried again every round until it is followed or its end recorded."""
+        self._unattached[job_id] = time.monotonic() + REATTACH_RETRY_S
+        ok = self._guarded(job_id, self._reattach)
+        if ok and job_id not in self._troubles:
+            self._unattached.pop(job_id, None)
+        return ok
 
     def _guarded(self, job_id: str, step: Callable[[str], None]) -> bool:
         """Run one job's step in isolation; False only when the store refused its write."""
@@ -368,7 +384,8 @@ class Supervisor:
         now, text = time.time(), _short(err)
         trouble = self._troubles.get(job_id)
         if trouble is None or trouble.message != text or now - trouble.logged > ERROR_LOG_PERIOD_S:
-            logger.error("job %s: %s", job_id, text, exc_info=err)
+            expected = isinstance(err, ExecutorUnavailable)  # a slow cluster, not a bug: no traceback
+            logger.error("job %s: %s", job_id, text, exc_info=None if expected else err)
             self._troubles[job_id] = _JobTrouble(text, trouble.since if trouble else now, now)
 
     @contextmanager
@@ -749,6 +766,7 @@ class Supervisor:
         for table in self._per_job():
             table.pop(job_id, None)
         self._troubles.pop(job_id, None)
+        self._unattached.pop(job_id, None)
 
     def _drain(self, session: Session, job: Job, final: bool = False) -> _Drained:
         """Apply the worker's new messages to the job's record (not to memory: see ``_remember``).

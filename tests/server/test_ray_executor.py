@@ -7,7 +7,9 @@ has. The robot is a real franky-sim rig process; its node is the cluster's secon
 
 from __future__ import annotations
 
+import logging
 import os
+import signal
 import subprocess
 import sys
 from collections.abc import Iterator
@@ -20,7 +22,7 @@ import yaml
 
 pytest.importorskip("ray", reason="the Ray executor's tests need Ray: pip install -e '.[ray]'")
 from server.settings import Settings
-from tests.server.conftest import RAY_ROBOT, STUCK_SCRAPE, Api, make_settings, running_service, wait_for
+from tests.server.conftest import RAY_ROBOT, STUCK_SCRAPE, Api, make_settings, running_service, wait_for, worker_pid
 from tests.server.test_training_jobs import TINY
 
 if TYPE_CHECKING:
@@ -187,6 +189,39 @@ def test_an_experiment_whose_node_is_lost_fails_saying_node_lost(tmp_path: Path,
         done = api.wait(job["id"], "failed", timeout=900)  # the other seeds train to their end first
     assert "node lost" in done["exit_reason"], done["exit_reason"]
     assert "heartbeat" not in done["exit_reason"], done["exit_reason"]
+
+
+def _parent(pid: int) -> int:
+    stat = Path(f"/proc/{pid}/stat").read_text()
+    return int(stat[stat.rindex(")") + 2 :].split()[1])
+
+
+def test_a_restarted_service_whose_job_host_does_not_answer_follows_the_job_and_loses_nothing(
+    tmp_path: Path, ray_cluster: Any, caplog: pytest.LogCaptureFixture
+) -> None:
+    """The service restarts while a job's Ray host (its actor's process, here held stopped) does not
+    answer: the job is still re-attached and followed (not left unsupervised until the next restart),
+    nothing is logged as a bug, and once the host answers the operator's reset runs it to its end."""
+    settings = make_settings(
+        tmp_path / "data", executor="ray", ray_address=ray_cluster.address, ray_auth_token=ray_cluster.token
+    )
+    with running_service(settings) as api:
+        job = api.submit("scrape", STUCK_SCRAPE)
+        api.wait(job["id"], "needs_attention")
+        host = _parent(worker_pid(job, settings))  # the actor's process, which started the worker
+    os.kill(host, signal.SIGSTOP)
+    try:
+        with caplog.at_level(logging.WARNING, logger="scrapelab"), running_service(settings) as api:
+            wait_for(lambda: "reattached" in [e["kind"] for e in api.events(job["id"])], 120, "the re-attach")
+            os.kill(host, signal.SIGCONT)
+            wait_for(lambda: not api.client.get("/api/health").json()["problems"], 120, "a health without problems")
+            assert api.post(job["id"], "reset").status_code == 200
+            done = api.wait(job["id"], "succeeded", timeout=180)
+            assert done["result"]["passes_done"] == 2
+    finally:
+        os.kill(host, signal.SIGCONT)
+    traced = [record.getMessage() for record in caplog.records if record.exc_info]
+    assert not traced, traced  # a host that is slow to answer is not a bug to trace
 
 
 def test_the_loopback_cluster_admits_only_a_client_with_its_token(ray_cluster: Any) -> None:
