@@ -244,7 +244,14 @@ def test_a_recording_cut_short_by_a_kill_is_repaired_once_the_job_has_ended(tmp_
     assert verified.returncode == 0, verified.stderr
     rows = temporal_rows(recording)
     assert flushed <= rows[paths.FORCE] <= step  # every frame flushed before the kill is still there
-    assert rows == temporal_rows(run_dir / PARTIAL_RECORDING)  # and all else that decoded
+    try:
+        decoded = temporal_rows(run_dir / PARTIAL_RECORDING)
+    except RuntimeError as err:
+        # The kill tore its last message: Rerun's reader then refuses the whole file, and the repair's
+        # "every frame flushed" above is the measure (a kill lands mid-message now and then).
+        assert "exceeds file size" in str(err), err
+    else:
+        assert rows == decoded  # and all else that decoded
     assert f"{paths.ROBOT}/visual_geometries/panda_link1/visual_0" in static_entities(recording)
     assert RrdReader(recording).blueprints()  # the layout, too
     assert (run_dir / PARTIAL_RECORDING).read_bytes() == original
