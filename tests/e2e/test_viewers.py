@@ -51,6 +51,30 @@ def service(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Api]:
         yield Api(client, settings)  # type: ignore[arg-type]  # httpx.Client has the same calls
 
 
+@dataclass
+class Runs:
+    """The module's two runs, started together once: a finished one and a live one (waiting for
+    an operator the whole module long, aborted at its end)."""
+
+    finished: dict[str, Any]
+    live: dict[str, Any]
+
+    def __getitem__(self, run: str) -> dict[str, Any]:
+        return self.finished if run == "finished" else self.live
+
+
+@pytest.fixture(scope="module")
+def runs(service: Api) -> Iterator[Runs]:
+    finished, live = service.submit("scrape", SMALL_SCRAPE), service.submit("scrape", STUCK_SCRAPE)
+    try:
+        yield Runs(
+            service.wait(finished["id"], "succeeded", timeout=300),
+            service.wait(live["id"], "needs_attention", timeout=300),
+        )
+    finally:
+        service.post(live["id"], "abort")
+
+
 @pytest.fixture(scope="module")
 def webgl_browser(playwright: Any) -> Iterator[Any]:
     browser = launch_chromium(playwright, WEBGL_ARGS)
@@ -125,26 +149,21 @@ def _assert_stayed_local(watched: Watched) -> None:
 
 @pytest.mark.parametrize("run", ["finished", "live"])
 def test_the_rerun_viewer_shows_a_run_and_nothing_leaves_the_machine(
-    service: Api, watched_page: tuple[Any, Watched], run: str
+    service: Api, runs: Runs, watched_page: tuple[Any, Watched], run: str
 ) -> None:
     page, watched = watched_page
+    job = runs[run]
     if run == "finished":
-        job = service.wait(service.submit("scrape", SMALL_SCRAPE)["id"], "succeeded")
         assert "recording.rrd" in job["viewers"]["rerun"]
     else:  # the gRPC stream of a run waiting for an operator
-        job = service.wait(service.submit("scrape", STUCK_SCRAPE)["id"], "needs_attention")
         assert "rerun%2Bhttp" in job["viewers"]["rerun"]
-    try:
-        link = job["viewers"]["rerun"]
-        assert urlsplit(link).path == RERUN_VIEWER_PATH
-        page.goto(link)
-        held, colours = _shows_data(page, page)
-        page.wait_for_timeout(3_000)  # what it sends once it runs, too
-        SCREENSHOTS.mkdir(parents=True, exist_ok=True)
-        page.screenshot(path=str(SCREENSHOTS / f"rerun-viewer-{run}.png"))
-    finally:
-        if run == "live":
-            service.post(job["id"], "abort")
+    link = job["viewers"]["rerun"]
+    assert urlsplit(link).path == RERUN_VIEWER_PATH
+    page.goto(link)
+    held, colours = _shows_data(page, page)
+    page.wait_for_timeout(3_000)  # what it sends once it runs, too
+    SCREENSHOTS.mkdir(parents=True, exist_ok=True)
+    page.screenshot(path=str(SCREENSHOTS / f"rerun-viewer-{run}.png"))
     assert held > MIN_RECORDING, f"the viewer holds no recording ({held} bytes); policy refusals: {watched.blocked}"
     assert colours > 200, f"the viewer drew nothing much ({colours} colours)"
     _assert_stayed_local(watched)
@@ -153,9 +172,9 @@ def test_the_rerun_viewer_shows_a_run_and_nothing_leaves_the_machine(
     assert any(url.startswith("https://api.github.com/") for url in watched.blocked), watched.blocked
 
 
-def test_the_dashboard_embeds_the_service_s_viewer(service: Api, watched_page: tuple[Any, Watched]) -> None:
+def test_the_dashboard_embeds_the_service_s_viewer(service: Api, runs: Runs, watched_page: tuple[Any, Watched]) -> None:
     page, watched = watched_page
-    job = service.wait(service.submit("scrape", SMALL_SCRAPE)["id"], "succeeded")
+    job = runs.finished
     page.goto(f"{service.client.base_url}/#/jobs/{job['id']}")
     page.get_by_test_id("show-viewers").click()  # the viewers load when asked
     iframe = page.get_by_test_id("iframe-rerun")
@@ -194,86 +213,76 @@ def _non_background(png: bytes) -> float:
 
 
 def test_the_viewers_load_on_demand_and_never_trap_the_keyboard(
-    service: Api, watched_page: tuple[Any, Watched]
+    service: Api, runs: Runs, watched_page: tuple[Any, Watched]
 ) -> None:
     """Defect 1: the Rerun viewer took the focus a second after the page opened, and Tab never left it."""
     page, watched = watched_page
     sign_in_as(page, "operator")
-    job = service.wait(service.submit("scrape", STUCK_SCRAPE)["id"], "needs_attention", timeout=300)
-    try:
-        page.goto(f"{service.client.base_url}/#/jobs/{job['id']}")
-        banner = page.get_by_test_id("stuck-banner")
-        banner.wait_for(timeout=60_000)
-        assert page.locator("iframe").count() == 0, "a viewer loaded without being asked"
-        assert _tab_to(page, "reset") and _tab_to(page, "abort"), "Reset or Abort cannot be reached by keyboard"
+    job = runs.live
+    page.goto(f"{service.client.base_url}/#/jobs/{job['id']}")
+    banner = page.get_by_test_id("stuck-banner")
+    banner.wait_for(timeout=60_000)
+    assert page.locator("iframe").count() == 0, "a viewer loaded without being asked"
+    assert _tab_to(page, "reset") and _tab_to(page, "abort"), "Reset or Abort cannot be reached by keyboard"
 
-        page.get_by_test_id("show-viewers").click()
-        # The pointer comes to rest over the viewer, clicking nothing (as when a live page moves
-        # the frame under it): that is no reason to let the viewer take the keyboard.
-        box = page.get_by_test_id("iframe-rerun").bounding_box()
-        page.mouse.move(box["x"] + box["width"] / 2, box["y"] + box["height"] / 2)
-        frame = page.frame_locator("[data-testid=iframe-rerun]")
-        canvas = frame.locator("#the_canvas_id")
-        canvas.wait_for(timeout=LOAD_TIMEOUT_MS)
-        deadline = time.monotonic() + LOAD_TIMEOUT_MS / 1000
-        while (
-            time.monotonic() < deadline and _colours(canvas.screenshot(timeout=SHOT_TIMEOUT_MS)) < 50
-        ):  # the viewer runs (and would grab the focus)
-            page.wait_for_timeout(1_000)
-        assert _focused(page) != "iframe-rerun", "the viewer took the focus by itself"
-        assert _tab_to(page, "reset", 60) and _tab_to(page, "abort", 60), (
-            "Reset or Abort cannot be reached once the viewer runs"
-        )
-        # Into the viewer by keyboard, and out again.
-        page.get_by_test_id("open-rerun").focus()
-        page.keyboard.press("Tab")
-        assert _focused(page) == "iframe-rerun"
-        page.keyboard.press("Tab")
-        assert _focused(page) not in ("iframe-rerun", "BODY"), "Tab does not leave the Rerun viewer"
-        page.keyboard.press("Shift+Tab")
-        page.keyboard.press("Shift+Tab")
-        assert _focused(page) not in ("iframe-rerun", "BODY"), "Shift+Tab does not leave the Rerun viewer"
-    finally:
-        service.post(job["id"], "abort")
+    page.get_by_test_id("show-viewers").click()
+    # The pointer comes to rest over the viewer, clicking nothing (as when a live page moves
+    # the frame under it): that is no reason to let the viewer take the keyboard.
+    box = page.get_by_test_id("iframe-rerun").bounding_box()
+    page.mouse.move(box["x"] + box["width"] / 2, box["y"] + box["height"] / 2)
+    frame = page.frame_locator("[data-testid=iframe-rerun]")
+    canvas = frame.locator("#the_canvas_id")
+    canvas.wait_for(timeout=LOAD_TIMEOUT_MS)
+    deadline = time.monotonic() + LOAD_TIMEOUT_MS / 1000
+    while (
+        time.monotonic() < deadline and _colours(canvas.screenshot(timeout=SHOT_TIMEOUT_MS)) < 50
+    ):  # the viewer runs (and would grab the focus)
+        page.wait_for_timeout(1_000)
+    assert _focused(page) != "iframe-rerun", "the viewer took the focus by itself"
+    assert _tab_to(page, "reset", 60) and _tab_to(page, "abort", 60), (
+        "Reset or Abort cannot be reached once the viewer runs"
+    )
+    # Into the viewer by keyboard, and out again.
+    page.get_by_test_id("open-rerun").focus()
+    page.keyboard.press("Tab")
+    assert _focused(page) == "iframe-rerun"
+    page.keyboard.press("Tab")
+    assert _focused(page) not in ("iframe-rerun", "BODY"), "Tab does not leave the Rerun viewer"
+    page.keyboard.press("Shift+Tab")
+    page.keyboard.press("Shift+Tab")
+    assert _focused(page) not in ("iframe-rerun", "BODY"), "Shift+Tab does not leave the Rerun viewer"
     assert not watched.errors, watched.errors
 
 
 @pytest.mark.parametrize("run", ["finished", "live"])
-def test_the_viser_view_draws_the_robot(service: Api, watched_page: tuple[Any, Watched], run: str) -> None:
+def test_the_viser_view_draws_the_robot(service: Api, runs: Runs, watched_page: tuple[Any, Watched], run: str) -> None:
     page, watched = watched_page
-    if run == "finished":
-        job = service.wait(service.submit("scrape", SMALL_SCRAPE)["id"], "succeeded", timeout=300)
-    else:
-        job = service.wait(service.submit("scrape", STUCK_SCRAPE)["id"], "needs_attention", timeout=300)
-    try:
-        link = job["viewers"]["viser"]
-        assert link, job["viewers"]
-        sign_in_as(page, "viewer")  # a replay starts for a signed-in reader
-        deadline = time.monotonic() + 120
-        while time.monotonic() < deadline:  # a live view starts beside its run (a replay on its first request)
-            try:
-                if httpx.get(link, follow_redirects=True, timeout=60, headers=auth("viewer")).status_code == 200:
-                    break
-            except httpx.HTTPError:
-                pass
-            time.sleep(1)
-        page.goto(f"{service.client.base_url}/#/jobs/{job['id']}")
-        page.get_by_test_id("show-viewers").click()
-        iframe = page.get_by_test_id("iframe-viser")
-        iframe.scroll_into_view_if_needed()
-        frame = page.frame_locator("[data-testid=iframe-viser]")
-        frame.locator("canvas").first.wait_for(timeout=LOAD_TIMEOUT_MS)
-        share = 0.0
-        deadline = time.monotonic() + LOAD_TIMEOUT_MS / 1000
-        while time.monotonic() < deadline:
-            share = _non_background(frame.locator("canvas").first.screenshot(timeout=SHOT_TIMEOUT_MS))
-            if share > 0.02:
+    job = runs[run]
+    link = job["viewers"]["viser"]
+    assert link, job["viewers"]
+    sign_in_as(page, "viewer")  # a replay starts for a signed-in reader
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline:  # a live view starts beside its run (a replay on its first request)
+        try:
+            if httpx.get(link, follow_redirects=True, timeout=60, headers=auth("viewer")).status_code == 200:
                 break
-            page.wait_for_timeout(1_000)
-        SCREENSHOTS.mkdir(parents=True, exist_ok=True)
-        iframe.screenshot(path=str(SCREENSHOTS / f"viser-{run}.png"), timeout=SHOT_TIMEOUT_MS)
-    finally:
-        if run == "live":
-            service.post(job["id"], "abort")
+        except httpx.HTTPError:
+            pass
+        time.sleep(1)
+    page.goto(f"{service.client.base_url}/#/jobs/{job['id']}")
+    page.get_by_test_id("show-viewers").click()
+    iframe = page.get_by_test_id("iframe-viser")
+    iframe.scroll_into_view_if_needed()
+    frame = page.frame_locator("[data-testid=iframe-viser]")
+    frame.locator("canvas").first.wait_for(timeout=LOAD_TIMEOUT_MS)
+    share = 0.0
+    deadline = time.monotonic() + LOAD_TIMEOUT_MS / 1000
+    while time.monotonic() < deadline:
+        share = _non_background(frame.locator("canvas").first.screenshot(timeout=SHOT_TIMEOUT_MS))
+        if share > 0.02:
+            break
+        page.wait_for_timeout(1_000)
+    SCREENSHOTS.mkdir(parents=True, exist_ok=True)
+    iframe.screenshot(path=str(SCREENSHOTS / f"viser-{run}.png"), timeout=SHOT_TIMEOUT_MS)
     assert share > 0.02, f"the viser view shows no robot ({share:.1%} of its centre differs from the background)"
     assert not watched.left, f"requests left the machine: {watched.left}"
