@@ -200,7 +200,10 @@ def test_one_bad_record_does_not_stop_the_other_jobs(settings: Settings, caplog:
 # -- 2. two services on one store --------------------------------------------------------------------
 
 
-JOBS = 30  # submitted at once to two services on one store; the active one is killed after 10 have ended
+# Submitted at once to two services on one store; the active one is killed once KILLED_AFTER have
+# ended: some done, some running (3 at a time), most still queued.
+JOBS = 16
+KILLED_AFTER = 5
 
 
 def test_two_services_on_one_store_run_every_job_exactly_once(tmp_path: Path) -> None:
@@ -233,7 +236,7 @@ def test_two_services_on_one_store_run_every_job_exactly_once(tmp_path: Path) ->
             jobs = httpx.get(f"{second.url}/api/jobs", params={"limit": 100}, timeout=10).json()["items"]
             return sum(j["state"] in TERMINAL for j in jobs)
 
-        wait_for(lambda: ended() >= 10, timeout=300, what="ten jobs to end")
+        wait_for(lambda: ended() >= KILLED_AFTER, timeout=300, what=f"{KILLED_AFTER} jobs to end")
         first.kill()  # the active one dies mid-way: the standby takes over its workers and queue
         wait_for(lambda: second.health()["supervisor"] == "active", timeout=30, what="the standby to take over")
         try:
