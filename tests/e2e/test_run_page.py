@@ -181,7 +181,8 @@ def test_a_waiting_run_s_readings_do_not_grey_out(page: Any, service: Service) -
 def test_training_curves_are_not_stale_between_evaluations(page: Any, service: Service) -> None:
     job = service.api.submit(
         "train",
-        {"algo": "sac", "preset": "cpu", "steps": 200_000, "seeds": [0], "eval": {"every": 2_000, "episodes": 1}},
+        # A first evaluation soon, the next ones further apart than the "updated" age checked below.
+        {"algo": "sac", "preset": "cpu", "steps": 200_000, "seeds": [0], "eval": {"every": 600, "episodes": 1}},
     )
     try:
         page.goto(f"/#/jobs/{job['id']}")
