@@ -74,6 +74,32 @@ CAUSES = {
 }
 
 
+# The service looks for hosts left behind by ended jobs every 30 s and releases those that ended
+# more than 40 s ago (server/jobs/supervisor.py: HOST_SWEEP_S, LINGER_S + its kill grace).
+HOSTS_RELEASED_S = 180.0
+LIST_HOSTS = """
+import ray, sys
+ray.init(address=sys.argv[1], log_to_driver=False, logging_level="ERROR")
+for actor in ray.util.list_named_actors(all_namespaces=True):
+    if actor["name"].startswith("scrapelab-job-"):
+        print(actor["name"].removeprefix("scrapelab-job-"))
+"""
+
+
+def hosts_left(cluster: Any) -> list[str]:
+    """The jobs with a host (a named actor) on the soak's cluster now."""
+    done = subprocess.run(
+        [sys.executable, "-c", LIST_HOSTS, cluster.address],
+        env={**os.environ, **cluster.client_env},
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    if done.returncode != 0:
+        return [f"(could not list the cluster's actors: {done.stderr.strip().splitlines()[-1:]})"]
+    return done.stdout.split()
+
+
 def free_port() -> int:
     with socket.socket() as sock:
         sock.bind(("127.0.0.1", 0))
@@ -345,6 +371,11 @@ def main(argv: list[str]) -> int:
                 problems.append(f"job {job['id']} failed with a reason no cause of the soak's explains: {reason!r}")
             if job["state"] == "aborted" and "soak" not in reason:
                 problems.append(f"job {job['id']} was aborted, not naming its operator: {reason!r}")
+        if cluster is not None:  # a host of an ended job holds a process, and its robot: released
+            settle_hosts = time.monotonic() + HOSTS_RELEASED_S
+            while (left := hosts_left(cluster)) and time.monotonic() < settle_hosts:
+                time.sleep(5)
+            problems += [f"job {job_id} ended and its Ray host is still on the cluster" for job_id in left]
         service.sample_memory()
     finally:
         client.close()

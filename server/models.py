@@ -95,7 +95,8 @@ class JobEvent(Base):
 
 
 class RobotLease(Base):
-    """Which job holds a robot: set when the job is claimed, cleared when its worker's exit is recorded.
+    """Which job holds a robot: set when the job is claimed, cleared when its run says it let go of
+    the arm (at its end) or else when its worker's exit is recorded (server/jobs/leases.py).
 
     Claimed and released by compare-and-set on ``version`` in the job's own transaction, so of two
     supervisors that start two jobs for one robot at the same moment, one commits and the other's

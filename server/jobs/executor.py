@@ -72,6 +72,26 @@ class Executor(Protocol):
 
 
 @runtime_checkable
+class KeepsHosts(Protocol):
+    """An executor whose jobs have hosts that outlive their workers (the Ray executor's actors):
+    each is removed once the job's files are back, and a service that stopped in between leaves it
+    behind, holding its node's process and any robot it needed. Its successor releases those."""
+
+    def leftover_hosts(self) -> list[str]:
+        """The ids of the jobs that have a host now, whatever their state."""
+        ...
+
+    def release(self, job_id: str, run_dir: Path) -> None:
+        """The job's end is recorded: its files come back (where they can), its host and any worker
+        it still has go."""
+        ...
+
+    def robot_held(self, robot: str) -> str | None:
+        """Why a job on ``robot`` cannot be placed now (a host holds the robot), or None."""
+        ...
+
+
+@runtime_checkable
 class Closeable(Protocol):
     """An executor that holds something of its own (the Ray executor's driver), let go at shutdown."""
 

@@ -13,9 +13,11 @@ Requests: ``{"op": ..., "args": {...}}``; answers: ``{"ok": true, "value": ...}`
 
 from __future__ import annotations
 
+import contextlib
 import json
 import logging
 import os
+import signal
 import sys
 from pathlib import Path
 from typing import Any, BinaryIO
@@ -132,6 +134,13 @@ class Driver:
                 f"no node of the Ray cluster could take the job within {place_timeout_s:.0f} s (it needs {needs})"
             ) from None
 
+    def resource_free(self, resource: str) -> bool:
+        """Whether a job that needs ``resource`` could be placed now: a node offers it and none of
+        its units is held (one not offered at all is the launch's error to give)."""
+        if not self._offered(resource):
+            return True
+        return float(ray.available_resources().get(resource, 0.0)) >= 1.0
+
     def _offered(self, resource: str) -> bool:
         return any(node["Alive"] and node["Resources"].get(resource, 0) >= 1 for node in ray.nodes())
 
@@ -185,6 +194,30 @@ class Driver:
             ray.kill(self._host(job_id), no_restart=True)
         except (HostGone, RayActorError):
             pass
+        self.hosts.pop(job_id, None)
+
+    def host_jobs(self) -> list[str]:
+        """The jobs that have a host on the cluster (placed or still waiting for a node)."""
+        prefix = actor_name("")
+        return [
+            actor["name"].removeprefix(prefix)
+            for actor in ray.util.list_named_actors(all_namespaces=True)
+            if actor["namespace"] == self.namespace and actor["name"].startswith(prefix)
+        ]
+
+    def release(self, job_id: str, run_dir: str) -> None:
+        """A host left behind by a job whose end is recorded: its worker (if it still runs) is
+        killed, its files come back, and it goes. One that does not answer (never placed: it
+        waits for a node) goes all the same: its job has ended."""
+        try:
+            if self._call(job_id, "poll") is None:
+                self._call(job_id, "send_signal", int(signal.SIGKILL))
+            self.collect(job_id, run_dir, remove=True)
+        except HostGone:
+            pass
+        except (Unreachable, RayActorError):
+            with contextlib.suppress(HostGone, ValueError):
+                ray.kill(self._host(job_id), no_restart=True)
         self.hosts.pop(job_id, None)
 
     def nodes(self) -> list[dict[str, Any]]:

@@ -190,6 +190,20 @@ class RayExecutor:
             return None
         return RayWorker(self, run_dir.name, str(found), run_dir)
 
+    def leftover_hosts(self) -> list[str]:
+        return list(self.driver.request("host_jobs"))
+
+    def release(self, job_id: str, run_dir: Path) -> None:
+        self.driver.request("release", timeout=COLLECT_TIMEOUT_S, job_id=job_id, run_dir=str(run_dir.resolve()))
+
+    def robot_held(self, robot: str) -> str | None:
+        if self.driver.request("resource_free", resource=f"robot:{robot}"):
+            return None
+        return (
+            f"robot {robot} is still held on the Ray cluster by the host of another job (one that has "
+            "ended lets go once its worker has exited): it starts then"
+        )
+
     def transport(self, run_dir: Path) -> RayTransport:
         return RayTransport(self, run_dir)
 

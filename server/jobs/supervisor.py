@@ -47,7 +47,7 @@ from sqlalchemy.orm.exc import StaleDataError
 
 from server.jobs import channel, leases
 from server.jobs.broadcast import ALL_JOBS, Broadcaster
-from server.jobs.executor import Executor, ExecutorUnavailable, ExitStatus, WorkerHandle
+from server.jobs.executor import Executor, ExecutorUnavailable, ExitStatus, KeepsHosts, WorkerHandle
 from server.jobs.lock import StoreLock
 from server.jobs.states import ACTIVE, TERMINAL, IllegalTransition, JobState
 from server.jobs.store import add_event, change_details, transition
@@ -90,6 +90,7 @@ UPKEEP_PERIOD_S = 10.0
 LOCK_CHECK_S = 1.0
 MAX_BACKOFF_S = 5.0
 ERROR_LOG_PERIOD_S = 60.0
+HOST_SWEEP_S = 30.0  # how often hosts left behind by ended jobs are looked for (KeepsHosts executors)
 REATTACH_RETRY_S = 10.0  # a job not re-attached (its executor did not answer) is tried again this often
 OPERATOR_TRIES = 8
 MAX_WAITING_REASONS = 500  # queued robot jobs whose waiting reason is kept current, oldest first
@@ -181,6 +182,7 @@ class Supervisor:
         self._linger: dict[str, int] = {}  # ended jobs whose worker still runs: signals sent so far
         self._troubles: dict[str, _JobTrouble] = {}
         self._unattached: dict[str, float] = {}  # left running, not re-attached yet: when to try again
+        self._swept = -HOST_SWEEP_S  # when hosts of ended jobs were last looked for: at once on leading
         self._unreadable: dict[str, set[str]] = {}  # per job: why messages were skipped (recorded once)
         # Recordings checked (and repaired) off this thread: `rerun rrd verify` takes a fraction of a second.
         self._recording_checks = ThreadPoolExecutor(1, thread_name_prefix="recording-check")
@@ -338,6 +340,7 @@ class Supervisor:
                     ok = self._reattach_guarded(job_id) and ok
             for job_id in list(self._handles):
                 ok = self._guarded(job_id, self._follow) and ok
+            self._sweep_hosts()  # before launching: a host left behind may hold a queued job's robot
             ok = self._launch_queued() and ok
             ok = self._record_recording_notes() and ok
             if ok:
@@ -346,6 +349,40 @@ class Supervisor:
             else:
                 self._failed_ticks += 1
             return ok
+
+    def _sweep_hosts(self) -> None:
+        """Hosts of jobs whose end is recorded and that nobody follows (a Ray actor outlives a
+        service that stopped between its job's end and its worker's exit): each holds a process on
+        its node, and the robot it ran, so that no later job on that robot could be placed. Each is
+        followed until its worker exits (stopped if it lingers), which removes it; one with no
+        worker (never placed, or its node gone) is released at once."""
+        if not isinstance(self.executor, KeepsHosts) or time.monotonic() - self._swept < HOST_SWEEP_S:
+            return
+        self._swept = time.monotonic()
+        try:
+            hosted = [job_id for job_id in self.executor.leftover_hosts() if job_id not in self._handles]
+            if not hosted:
+                return
+            with self.sessions() as session:
+                ended = session.scalars(
+                    select(Job).where(Job.id.in_(hosted), Job.state.in_([s.value for s in TERMINAL]))
+                ).all()
+        except (ExecutorUnavailable, SQLAlchemyError) as err:
+            logger.warning("could not look for hosts left behind by ended jobs: %s", _short(err))
+            return
+        for job in ended:
+            run_dir = Path(job.run_dir)
+            worker_id = job.worker_id or self._link(job).read_worker_id()
+            try:
+                handle = self.executor.attach(worker_id, run_dir) if worker_id else None
+                if handle is not None:
+                    self._handles[job.id] = handle  # _follow stops it if it lingers; its exit removes the host
+                    logger.info("job %s has ended and its host is still on the cluster: following it", job.id)
+                    continue
+                self.executor.release(job.id, run_dir)
+                logger.info("job %s: released its host, left on the cluster after the job's end", job.id)
+            except ExecutorUnavailable as err:
+                logger.warning("job %s: its host, left after its end, could not be released: %s", job.id, err)
 
     def _reattach_guarded(self, job_id: str) -> bool:
         """Re-attach to a job left running; one that could not be (its executor did not answer, its
@@ -384,8 +421,10 @@ class Supervisor:
         now, text = time.time(), _short(err)
         trouble = self._troubles.get(job_id)
         if trouble is None or trouble.message != text or now - trouble.logged > ERROR_LOG_PERIOD_S:
-            expected = isinstance(err, ExecutorUnavailable)  # a slow cluster, not a bug: no traceback
-            logger.error("job %s: %s", job_id, text, exc_info=None if expected else err)
+            if isinstance(err, ExecutorUnavailable):  # a slow or cut-off cluster, asked again: not a bug
+                logger.warning("job %s: %s (asked again)", job_id, text)
+            else:
+                logger.error("job %s: %s", job_id, text, exc_info=err)
             self._troubles[job_id] = _JobTrouble(text, trouble.since if trouble else now, now)
 
     @contextmanager
@@ -602,6 +641,14 @@ class Supervisor:
                     transition(session, job, JobState.failed, changed)
                     session.commit()
                     self._publish(job, [])
+                    return
+                held = self.executor.robot_held(job.robot) if isinstance(self.executor, KeepsHosts) else None
+                if held is not None:  # by a host left on the cluster: it waits (_sweep_hosts frees it)
+                    if job.queue_reason != held:
+                        job.queue_reason, job.updated_at = held, time.time()
+                        add_event(session, job, "waiting", held)
+                        session.commit()
+                        self._publish(job, [])
                     return
                 holder = leases.claim(session, job)
                 if holder is not None:  # taken since this round looked: it waits, and says so

@@ -14,6 +14,7 @@ import subprocess
 import sys
 from collections.abc import Iterator
 from contextlib import contextmanager
+from datetime import UTC, datetime
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -222,6 +223,55 @@ def test_a_restarted_service_whose_job_host_does_not_answer_follows_the_job_and_
         os.kill(host, signal.SIGCONT)
     traced = [record.getMessage() for record in caplog.records if record.exc_info]
     assert not traced, traced  # a host that is slow to answer is not a bug to trace
+
+
+def _alive(pid: int) -> bool:
+    try:
+        stat = Path(f"/proc/{pid}/stat").read_text()
+    except OSError:
+        return False
+    return stat[stat.rindex(")") + 2] != "Z"
+
+
+def test_a_host_left_behind_by_an_ended_job_is_released_so_its_robot_takes_the_next_job(
+    tmp_path: Path, ray_cluster: Any, rig: LoopbackRig
+) -> None:
+    """A service that stops between a robot job's end (its robot's lease let go with it) and its
+    worker's exit (still closing its viewers) left the job's Ray actor behind: nothing followed an
+    ended job, and the actor held its node's process and the robot's resource, so that no later job
+    on the robot could be placed (the soak's "no node of the Ray cluster could take the job within
+    60 s"). The next service follows that host until its worker exits; the next job on the robot
+    waits for it, saying why, and then runs."""
+    from sqlalchemy import create_engine, text
+
+    with ray_service(tmp_path, ray_cluster, rig, [RAY_ROBOT]) as api:
+        job = api.submit("scrape", one_region(RAY_ROBOT, regions=24))  # minutes long on the rig
+        api.wait(job["id"], "running", until=lambda j: j["progress"].get("run_state") == "scraping", timeout=180)
+        pid = worker_pid(job, api.settings)
+        settings = api.settings
+    # The store as that service left it: the job's end recorded, its robot let go, its worker still there.
+    engine = create_engine(settings.sqlalchemy_url)
+    with engine.begin() as connection:
+        connection.execute(
+            text(
+                "update jobs set state = 'aborted', exit_reason = 'aborted by olive (stopped on request)', "
+                "finished_at = :at where id = :id"
+            ),
+            {"id": job["id"], "at": datetime.now(UTC).replace(tzinfo=None)},
+        )
+        connection.execute(text("update robot_leases set job_id = null, since = null where job_id = :id"), job)
+    engine.dispose()
+    assert _alive(pid)
+    with ray_service(tmp_path, ray_cluster, rig, [RAY_ROBOT]) as api:
+        after = api.submit("scrape", one_region(RAY_ROBOT))
+        done = api.wait(after["id"], "succeeded", timeout=300)
+        assert done["result"]["passes_done"] == 1  # the robot took the next job
+        waited = [e["message"] for e in api.events(after["id"]) if e["kind"] == "waiting"]
+        assert any("still held on the Ray cluster" in message for message in waited), waited
+        assert not _alive(pid)  # the lingering worker was stopped, and its host removed
+        assert job["id"] not in api.client.app.state.supervisor.executor.leftover_hosts()
+        assert api.job(job["id"])["state"] == "aborted"  # the ended job's record is as it was
+        assert "worker.log" in {f["path"] for f in api.client.get(f"/api/jobs/{job['id']}/files").json()}
 
 
 def test_the_loopback_cluster_admits_only_a_client_with_its_token(ray_cluster: Any) -> None:
