@@ -386,7 +386,7 @@ class Supervisor:
 
     def _reattach_guarded(self, job_id: str) -> bool:
         """Re-attach to a job left running; one that could not be (its executor did not answer, its
-        store refused) is tried again every round until it is followed or its end recorded."""
+        store refused) is tried again every ``REATTACH_RETRY_S`` until it is followed or its end recorded."""
         self._unattached[job_id] = time.monotonic() + REATTACH_RETRY_S
         ok = self._guarded(job_id, self._reattach)
         if ok and job_id not in self._troubles:
