@@ -74,8 +74,9 @@ CAUSES = {
 }
 
 
-# The service looks for hosts left behind by ended jobs every 30 s and releases those that ended
-# more than 40 s ago (server/jobs/supervisor.py: HOST_SWEEP_S, LINGER_S + its kill grace).
+# The service looks for hosts left behind by ended jobs every 30 s and follows each until its worker
+# exits, stopping one that lingers 30 s after its end (server/jobs/supervisor.py: HOST_SWEEP_S,
+# LINGER_S and the kill grace); a host with no worker goes at once.
 HOSTS_RELEASED_S = 180.0
 LIST_HOSTS = """
 import ray, sys
