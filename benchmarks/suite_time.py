@@ -50,6 +50,9 @@ def run_tier(clone: Path, tier: str, deadline: float) -> tuple[float, str, int]:
     took = time.monotonic() - begun
     (clone / f"pytest-{tier}.log").write_text(done.stdout + done.stderr)
     found = SUMMARY.findall(done.stdout)
+    for line in done.stdout.splitlines():  # -ra's short summary: which tests failed, and why
+        if line.startswith(("FAILED ", "ERROR ")):
+            print(f"  {tier}: {line[:300]}", flush=True)
     return took, (found[-1] if found else f"no summary (exit {done.returncode})"), done.returncode
 
 
@@ -90,8 +93,8 @@ def main() -> int:
             loop.wait()
     if "fast" in times and "all" in times:
         print(f"fast tier / whole suite: {times['fast'] / times['all']:.2f}")
-    if args.keep:
-        print(f"clone kept: {clone}")
+    if args.keep or failed:  # a failed tier's log is what says why: never thrown away
+        print(f"clone kept: {clone} (its pytest-<tier>.log files)")
     else:
         subprocess.run(["rm", "-rf", str(where)], check=False)
     return 1 if failed else 0
