@@ -13,7 +13,7 @@ import signal
 import subprocess
 import sys
 from collections.abc import Iterator
-from contextlib import contextmanager
+from contextlib import contextmanager, suppress
 from datetime import UTC, datetime
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -220,7 +220,8 @@ def test_a_restarted_service_whose_job_host_does_not_answer_follows_the_job_and_
             done = api.wait(job["id"], "succeeded", timeout=180)
             assert done["result"]["passes_done"] == 2
     finally:
-        os.kill(host, signal.SIGCONT)
+        with suppress(ProcessLookupError):  # the host of a job that has ended goes away
+            os.kill(host, signal.SIGCONT)
     traced = [record.getMessage() for record in caplog.records if record.exc_info]
     assert not traced, traced  # a host that is slow to answer is not a bug to trace
 
