@@ -301,7 +301,16 @@ def outcome_rows(job: Job, public: JobPublic) -> list[tuple[str, str]]:
             rows.append(("Powder recovered", "not measured: this robot has no sensor for it"))
         else:
             met = result.get("target_met")
-            verdict = "" if met is None else (" (target met)" if met else " (target not met)")
+            cut = bool(result.get("passes_cut"))
+            verdict = (
+                ""
+                if met is None
+                else " (target met)"
+                if met
+                else " (target not met: passes were cut by a force limit)"
+                if cut
+                else " (target not met)"
+            )
             rows.append(
                 (
                     "Powder recovered",
@@ -314,7 +323,15 @@ def outcome_rows(job: Job, public: JobPublic) -> list[tuple[str, str]]:
         )
         rows.append(("Simulated time", duration(result.get("sim_time_s"))))
     if job.kind == "evaluate":
-        rows.append(("Success rate", percent(result.get("success_rate"), 0)))
+        rows.append(("Success within the force limits", percent(result.get("success_rate"), 0)))
+        if result.get("goal_rate") is not None:
+            rows.append(("Reached the goal (force not counted)", percent(result.get("goal_rate"), 0)))
+            rows.append(
+                (
+                    "Episodes over the |Fz| / |F| limit",
+                    f"{percent(result.get('over_fz_limit'), 0)} / {percent(result.get('over_limit'), 0)}",
+                )
+            )
     rows.append(("Running time (wall clock)", duration(public.duration_s)))
     return rows
 

@@ -282,6 +282,11 @@ class PolicyPublic(BaseModel):
         description="Its success rate, 0 to 1: on fresh episodes where its run measured the kept policy "
         "(eval.final_episodes), else its last evaluation's.",
     )
+    world: dict[str, Any] = Field(
+        default_factory=dict,
+        description="The world it learnt in (its env_kwargs: vial, scraper, powder, reward): a scraping run or "
+        "an evaluation of it takes these where its own params leave them out (deep-merged).",
+    )
 
 
 class RobotPublic(BaseModel):

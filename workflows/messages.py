@@ -59,6 +59,8 @@ class EventKind(StrEnum):
     command_ignored = "command_ignored"
     bad_command = "bad_command"
     powder_target_missed = "powder_target_missed"  # every region scraped, less powder recovered than asked
+    policy_world_differs = "policy_world_differs"  # the run's scene is not the one its policy learnt in
+    passes_cut = "passes_cut"  # every region scraped, but passes were cut by a force limit: not a clean success
     robot_fault = "robot_fault"  # the arm stopped itself (a reflex, a control error): a person looks
     robot_unreachable = "robot_unreachable"  # the connection to the arm is lost: a person looks
     # an evaluation
@@ -89,6 +91,8 @@ _WARNINGS = {
     EventKind.retreat_skipped,
     EventKind.bad_command,
     EventKind.powder_target_missed,
+    EventKind.passes_cut,
+    EventKind.policy_world_differs,
     EventKind.signal,
     EventKind.abort_requested,
     EventKind.reset_requested,

@@ -42,6 +42,10 @@ def training_metrics(run_dir: Path, params: dict[str, Any]) -> dict[str, Any]:
         "seeds": per_seed,
         "mean": {
             "success_rate": mean_curve(evals, "success_rate") if evals else [],
+            # The paper's success (force not counted), where every evaluation says it (older runs did not).
+            "goal_rate": mean_curve(evals, "goal_rate")
+            if evals and all("goal_rate" in r for seed in evals.values() for r in seed)
+            else [],
             "mean_return": mean_curve(evals, "mean_return") if evals else [],
         },
     }

@@ -18,8 +18,8 @@ from typing import Any
 
 from pydantic import BaseModel
 
-from workflows.policies import policy_choices
-from workflows.scraping.params import ScrapeParams
+from workflows.policies import policy_choices, policy_world
+from workflows.scraping.params import ScrapeParams, with_policy_world
 from workflows.training.config import TrainParams
 from workflows.training.evaluation import EvaluateParams
 
@@ -73,13 +73,23 @@ class PolicyRefError(ValueError):
 def validate_params(kind: JobKind, raw: dict[str, Any], lookup: PolicyLookup) -> tuple[dict[str, Any], dict[str, Any]]:
     """(params as given, validated and complete; params for the worker, policies resolved to paths).
 
+    A scraping run's vial, scraper and powder are its policy's where ``raw`` leaves them out
+    (deep-merged: ``{"scraper": {"length": 0.17}}`` keeps the policy's blade), so the job's record
+    says the scene that runs.
+
     Raises pydantic's ValidationError, or PolicyRefError naming the field.
     """
     params = PARAMS_MODELS[kind].model_validate(raw)
+    policy = None
+    if isinstance(params, ScrapeParams | EvaluateParams):
+        policy = _resolve_policy(params.policy, lookup, scripted_ok=kind is JobKind.scrape)
+    if isinstance(params, ScrapeParams) and policy is not None:
+        # The run's scene is its policy's where the client left it out: the job's record says what runs.
+        params = with_policy_world(params, policy_world(policy))
     public = params.model_dump(mode="json", by_alias=True)
     worker = dict(public)
-    if kind in (JobKind.scrape, JobKind.evaluate):
-        worker["policy"] = _resolve_policy(str(public["policy"]), lookup, scripted_ok=kind is JobKind.scrape)
+    if policy is not None:
+        worker["policy"] = policy
     return public, worker
 
 

@@ -17,6 +17,7 @@ from server.jobs.params import JobKind, TrainedPolicyRef
 from server.jobs.states import TERMINAL, JobState
 from server.models import Job
 from workflows.files import read_jsonl
+from workflows.policies import policy_world
 
 POLICY_FILE = "policy.zip"
 
@@ -189,4 +190,5 @@ def public_fields(policy: TrainedPolicy, best: bool) -> dict[str, Any]:
         "seed": policy.seed,
         "best": best,
         "final_success": policy.final_success,
+        "world": policy_world(policy.path),
     }

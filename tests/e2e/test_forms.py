@@ -166,3 +166,27 @@ def test_every_seed_of_a_finished_experiment_is_offered(page: Any, service: Serv
     page.get_by_test_id("submit").click()
     job = submitted_job(page, service)
     assert job["params"]["policy"] == f"job:{experiment['id']}/seed:1"
+
+
+def test_a_policy_chosen_in_the_form_brings_the_scene_it_learnt_in(page: Any, service: Service) -> None:
+    """force_v1 learnt on a flexible blade: choosing it fills its blade in (the form sends every field,
+    so an empty one would have run it rigid) and says so; another policy gives the field back."""
+    sign_in_as(page, "operator")
+    page.goto("/#/new/scrape")
+    stiffness = page.locator('[data-field="scraper.blade_stiffness"] input')
+    note = page.get_by_test_id("policy-world")
+    expect(stiffness).to_have_value("")  # the default policy learnt on the rigid blade
+    page.get_by_label("Policy").select_option("force_v1")
+    expect(stiffness).to_have_value("700")
+    expect(note).to_contain_text("This policy learnt with scraper.blade_stiffness 700")
+    page.get_by_label("Policy").select_option("paper_v0")
+    expect(stiffness).to_have_value("")
+    expect(note).to_have_text("")
+    page.get_by_label("Policy").select_option("force_v1")
+    page.get_by_label("Regions around the wall").fill("1")
+    page.get_by_label("Passes per region").fill("1")
+    page.get_by_test_id("submit").click()
+    job = submitted_job(page, service)
+    assert job["params"]["policy"] == "force_v1" and job["params"]["scraper"]["blade_stiffness"] == 700.0
+    page.goto("/#/new/evaluate?policy=force_v1")
+    expect(page.get_by_test_id("policy-world")).to_contain_text("it is evaluated so")

@@ -96,7 +96,8 @@ def test_a_run_whose_passes_are_all_cut_succeeds_but_says_its_powder_target_was_
     assert summary["powder_target"] == 0.95 and summary["target_met"] is False
     recovered = f"{summary['powder_recovered'] * 100:.1f} %"
     assert summary["reason"] == (
-        f"all selected regions scraped, but only {recovered} of the powder was recovered (target 95 %): "
+        "all selected regions scraped with warnings: 4 of 4 passes cut by the force limit (|Fz| over 0.5 N: 4); "
+        f"only {recovered} of the powder was recovered (target 95 %): "
         "4 of 4 passes were cut by the force limit (|Fz| 0.5 N), so look at the forces on the scraper "
         "against that limit and at the press force cap (press_force_n: 10 N)"
     )
@@ -105,6 +106,28 @@ def test_a_run_whose_passes_are_all_cut_succeeds_but_says_its_powder_target_was_
     assert len(missed) == 1 and missed[0]["passes_cut"] == 4 and missed[0]["powder_target"] == 0.95
     assert missed[0]["message"] in summary["reason"]
     assert SEVERITY[EventKind.powder_target_missed] is Severity.warning
+
+
+def test_a_run_with_a_pass_cut_has_not_met_its_target_whatever_its_powder():
+    """Powder a pass took off before a force limit cut it was not taken off safely: the run still
+    succeeds (every region was scraped), but says so first, and its target is not met."""
+    params = ScrapeParams(policy="scripted", regions=2, passes=2, force_limit_n=0.5, total_force_limit_n=0.4)
+    summary = run_scrape(params.model_copy(update={"powder_target": 0.0}))
+    assert summary["state"] == "succeeded" and summary["powder_recovered"] >= 0.0
+    assert summary["passes_cut"] == 4 and sum(summary["passes_cut_by"].values()) == 4
+    assert summary["target_met"] is False
+    assert summary["reason"].startswith(
+        "all selected regions scraped with warnings: 4 of 4 passes cut by the force limit ("
+    )
+    assert "but not within the force limits" in summary["reason"]
+    cut = [e for e in summary["events"] if e["kind"] == "passes_cut"]
+    assert len(cut) == 1 and cut[0]["passes_cut"] == 4 and cut[0]["message"] in summary["reason"]
+    assert SEVERITY[EventKind.passes_cut] is Severity.warning
+    assert "powder_target_missed" not in kinds(summary)  # the powder came off: what fell short is the force
+    # The same run within its limits met the target, and says nothing more.
+    clean = run_scrape(ScrapeParams(policy="scripted", regions=2, passes=2, powder_target=0.0))
+    assert clean["passes_cut"] == 0 and clean["passes_cut_by"] == {}
+    assert clean["target_met"] is True and clean["reason"] == "all selected regions scraped"
 
 
 def test_a_target_that_more_passes_would_reach_names_the_passes_and_the_powder_map():

@@ -35,3 +35,22 @@ def test_an_unknown_policy_name_is_refused_with_the_choices() -> None:
     assert err.value.field == "policy"
     for name in ["default", *SHIPPED_POLICIES]:
         assert f"'{name}'" in str(err.value)
+
+
+def test_a_scraping_job_is_recorded_in_its_policys_world_under_what_the_client_set() -> None:
+    given = {"policy": "force_v1", "scraper": {"length": 0.17}}
+    public, worker = validate_params(JobKind.scrape, given, no_training_jobs)
+    assert public["scraper"]["blade_stiffness"] == 700.0 and public["scraper"]["length"] == 0.17
+    assert worker["scraper"] == public["scraper"]  # the worker runs the scene the job's record shows
+    own = validate_params(JobKind.scrape, {"policy": "force_v1", "scraper": {"blade_stiffness": 300}}, no_training_jobs)
+    assert own[0]["scraper"]["blade_stiffness"] == 300.0  # what the client sets wins
+    rigid = validate_params(JobKind.scrape, {"policy": "paper_v0"}, no_training_jobs)
+    assert rigid[0]["scraper"]["blade_stiffness"] is None  # a policy that learnt on the rigid blade
+
+
+def test_an_api_submission_of_a_scraping_job_shows_its_policys_world(service: Api) -> None:
+    job = service.submit("scrape", {"policy": "force_v1", "regions": 24, "passes": 1, "only_regions": [0]})
+    assert job["params"]["scraper"]["blade_stiffness"] == 700.0
+    done = service.wait(job["id"], "succeeded")
+    assert done["result"]["world_differences"] == []  # it ran in the world its policy learnt in
+    assert "policy_world_differs" not in [e["kind"] for e in service.events(job["id"])]

@@ -189,7 +189,8 @@ def test_an_experiment_whose_node_is_lost_fails_saying_node_lost(tmp_path: Path,
         node.kill()
         done = api.wait(job["id"], "failed", timeout=900)  # the other seeds train to their end first
     assert "node lost" in done["exit_reason"], done["exit_reason"]
-    assert "heartbeat" not in done["exit_reason"], done["exit_reason"]
+    # Not taken for a hung worker (Ray's own words for the node's death may speak of its heartbeats).
+    assert "stopped responding" not in done["exit_reason"], done["exit_reason"]
 
 
 def _parent(pid: int) -> int:
@@ -283,7 +284,8 @@ def test_the_loopback_cluster_admits_only_a_client_with_its_token(ray_cluster: A
     bare = {key: value for key, value in os.environ.items() if not key.startswith("RAY_AUTH")}
     refused = subprocess.run(
         [sys.executable, "-c", script, ray_cluster.address],
-        env={**bare, "RAY_AUTH_MODE": "disabled", "HOME": str(ray_cluster.root)},  # no ~/.ray/auth_token either
+        # No token (nor ~/.ray/auth_token); and 2 tries to connect, not Ray's 20 a second apart.
+        env={**bare, "RAY_AUTH_MODE": "disabled", "HOME": str(ray_cluster.root), "RAY_NUM_REDIS_GET_RETRIES": "2"},
         capture_output=True,
         text=True,
         timeout=300,

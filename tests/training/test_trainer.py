@@ -96,7 +96,7 @@ def test_the_kept_policy_is_measured_on_fresh_episodes_when_training_ends(tmp_pa
     (final,) = [r for r in records if r["type"] == "final_eval"]
     assert records.index(final) > records.index(evals[-1])  # after the training
     assert final["episodes"] == 3 and final["seed"] == 50_000 and final["stage"] == "main"
-    best = max(evals, key=lambda r: (r["success_rate"], r["mean_return"]))
+    best = max(evals, key=lambda r: (r["success_rate"], r["goal_rate"], r["mean_return"]))
     assert final["kept_steps"] == best["steps"]
     env = make_env("scrapelab/PandaScrape-v0").env
     again = evaluate(load_policy(tmp_path / "policy.zip").for_env(env), env, episodes=3, seed=50_000)
@@ -104,6 +104,8 @@ def test_the_kept_policy_is_measured_on_fresh_episodes_when_training_ends(tmp_pa
     assert again.success_rate == final["success_rate"]
     assert result["kept_policy"] == {
         "success_rate": final["success_rate"],
+        "goal_rate": final["goal_rate"],
+        "over_limit": final["over_limit"],
         "episodes": 3,
         "seed": 50_000,
         "peak_force_n": final["peak_force_n"],
@@ -115,8 +117,9 @@ def test_the_kept_policy_is_measured_on_fresh_episodes_when_training_ends(tmp_pa
 def test_saved_policy_reproduces_its_evaluation_and_runs_on_other_geometry(tmp_path, tiny_config):
     train(tiny_config(seed=3), tmp_path)
     evals = [r for r in read_jsonl(tmp_path / "metrics.jsonl") if r["type"] == "eval"]
-    # The best evaluation (success, then return, the first of equals): what policy.zip holds.
-    best = max(evals, key=lambda r: (r["success_rate"], r["mean_return"]))
+    # The best evaluation (success within the force limits, goals reached, then return, the first of
+    # equals): what policy.zip holds.
+    best = max(evals, key=lambda r: (r["success_rate"], r["goal_rate"], r["mean_return"]))
     policy = load_policy(tmp_path / "policy.zip")
     assert policy.manifest["algo"] == "tqc"
     env = make_env("scrapelab/PandaScrape-v0").env

@@ -21,6 +21,7 @@ export class ParamForm {
     this.readers = new Map(); // path -> () => value (undefined: leave it to the service's default)
     this.topReaders = new Map(); // job fields beside params (name, sample, notes) -> () => value
     this.targets = new Map(); // path -> {errorEl, focusEl, label, scale}
+    this.shown = new Map(); // path -> {input, scale, initial}: a field's input, to show a value in it
     this.checks = []; // () => [{path, msg}]: cross-field checks, run before sending
     this.locators = []; // [pattern, path]: a service message about no one field, placed at `path`
     this.formError = h("div", { class: "form-error", role: "alert", "data-testid": "form-error" });
@@ -60,6 +61,26 @@ export class ParamForm {
       if (value !== undefined) out[name] = value;
     }
     return out;
+  }
+
+  /** Whether the form has a field at `path` that a value can be shown in. */
+  has(path) {
+    return this.shown.has(path);
+  }
+
+  /** The value the field at `path` started with (its default, in the service's units). */
+  initialOf(path) {
+    return this.shown.get(path)?.initial;
+  }
+
+  /** Show `value` (in the service's units: a field in mm shows it in mm) in the field at `path`. */
+  setShown(path, value) {
+    const field = this.shown.get(path);
+    if (!field) return;
+    const { input, scale } = field;
+    if (input.type === "checkbox") input.checked = Boolean(value);
+    else if (value === null || value === undefined) input.value = "";
+    else input.value = String(scale !== 1 && Number.isFinite(value) ? toDisplay(value, scale) : value);
   }
 
   /** A value of the params, read when the form is sent. */
@@ -125,6 +146,7 @@ export class ParamForm {
     }
     if (onChange) input.addEventListener("change", onChange);
     this.value(path, read);
+    this.shown.set(path, { input, scale, initial: given });
     const title = label ?? p.title;
     this.target(path, errorEl, input, { label: title, scale });
     const labelEl = h("label", { for: id }, unit ? `${title} (${unit})` : title);

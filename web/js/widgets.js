@@ -33,27 +33,42 @@ export function powderText(result) {
   return powderUnmeasured(result) ? POWDER_NOT_MEASURED : fmtPercent(result?.powder_recovered);
 }
 
-/** Beside a succeeded scraping run that recovered less powder than its target: "target not met"
- * with both figures; beside one whose robot could not measure the powder: "powder not measured".
- * Nothing for a run that met it, nor for any other job. */
+/** Beside a succeeded scraping run: "N of M passes cut" when a force limit cut any of its passes
+ * (it did not scrape within its limits, so its target is not met); "target not met" with both
+ * figures when it recovered less powder than its target; "powder not measured" when its robot could
+ * not measure the powder. Nothing for a run that met its target within its limits, nor for any other job. */
 export function targetBadge(job) {
   const r = job.result;
   if (job.kind !== "scrape" || job.state !== "succeeded") return null;
+  const cut = r?.passes_cut > 0
+    ? h(
+        "span",
+        { class: "badge passes-cut", "data-testid": "passes-cut", title: "A force limit cut these passes: the run did not scrape within its limits, so its target is not met. See its reason." },
+        `${r.passes_cut} of ${r.passes_done} passes cut`,
+      )
+    : null;
   if (powderUnmeasured(r)) {
-    return h(
-      "span",
-      { class: "badge powder-not-measured", "data-testid": "powder-not-measured", title: "The robot has no sensor for the powder: the run could not judge its target. Look at the vial." },
-      POWDER_NOT_MEASURED,
-    );
+    return [
+      cut,
+      h(
+        "span",
+        { class: "badge powder-not-measured", "data-testid": "powder-not-measured", title: "The robot has no sensor for the powder: the run could not judge its target. Look at the vial." },
+        POWDER_NOT_MEASURED,
+      ),
+    ];
   }
-  if (r?.target_met !== false) return null;
+  const short = Number.isFinite(r?.powder_recovered) && Number.isFinite(r?.powder_target) && r.powder_recovered < r.powder_target;
+  if (r?.target_met !== false || !short) return cut;
   const figures = `${fmtPercent(r.powder_recovered)} recovered, target ${fmtPercent(r.powder_target, 0)}`;
-  return h(
-    "span",
-    { class: "badge target-not-met", "data-testid": "target-not-met", title: "Less powder was recovered than the run's target: see its reason." },
-    "target not met",
-    h("span", { class: "badge-figures" }, ` · ${figures}`),
-  );
+  return [
+    cut,
+    h(
+      "span",
+      { class: "badge target-not-met", "data-testid": "target-not-met", title: "Less powder was recovered than the run's target: see its reason." },
+      "target not met",
+      h("span", { class: "badge-figures" }, ` · ${figures}`),
+    ),
+  ];
 }
 
 export const KIND_WORDS = { scrape: "scraping run", train: "training", evaluate: "evaluation" };
@@ -72,7 +87,7 @@ export function progressSummary(job) {
     return { text: `${p.steps.toLocaleString()} of ${p.total_steps.toLocaleString()} steps`, fraction: job.state === "succeeded" ? 1 : fraction };
   }
   if (job.kind === "evaluate" && job.result && Number.isFinite(job.result.success_rate)) {
-    return { text: `success ${fmtPercent(job.result.success_rate, 0)} over ${job.result.episodes} episodes`, fraction: 1 };
+    return { text: `success ${fmtPercent(job.result.success_rate, 0)} within the force limits over ${job.result.episodes} episodes`, fraction: 1 };
   }
   return { text: job.state === "queued" ? job.queue_reason || "waiting for a free slot" : TERMINAL.has(job.state) ? "" : "starting…", fraction: job.state === "succeeded" ? 1 : null };
 }

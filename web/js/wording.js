@@ -30,6 +30,8 @@ const EVENT_TITLES = {
   command_ignored: "Command ignored",
   bad_command: "Command not understood",
   powder_target_missed: "Powder target missed",
+  passes_cut: "Passes cut by a force limit",
+  policy_world_differs: "Not the policy's world",
   robot_fault: "Robot stopped itself",
   robot_unreachable: "Robot unreachable",
   episode_end: "Episode ended",

@@ -70,7 +70,12 @@ class SimulatedScrapingRobot:
         can (about 100 N); the paper's controller closes the loop on the F/T sensor below the
         policy. Against glass the position-servoed arm gives about ``NEWTONS_PER_ACTION`` newtons
         per unit of action into the wall, so the cap is an action, not a force.
+
+        With the cap off (``press_force_n`` None) the policy's action goes to the arm as it is (within
+        the action space): "off" means off, the approach speed inside the vial included.
         """
+        if self.press_force_n is None:
+            return np.clip(action, -1.0, 1.0).astype(np.float32)
         if self.env.task.last_report.inside:
             # Towards the wall no faster than the clearance left (the vial's geometry is known), and
             # at most slowly once there: the impact of a full-speed step into glass is ~100 N.
@@ -81,8 +86,6 @@ class SimulatedScrapingRobot:
         # which must not be mistaken for pressing (it would stop the scraping stroke itself).
         force = self.env.robot.last_force * np.array([1.0, 1.0, 0.0])
         magnitude = float(np.linalg.norm(force))
-        if self.press_force_n is None:
-            return np.clip(action, -1.0, 1.0).astype(np.float32)
         if magnitude > 1e-6:
             self._press_direction = -force / magnitude  # the direction the tool presses in
             self._press_memory = _PRESS_MEMORY_STEPS

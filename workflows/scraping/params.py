@@ -6,12 +6,14 @@ Every number is finite and every list bounded: the service stores what a client 
 from __future__ import annotations
 
 from collections import Counter
+from collections.abc import Mapping
 from enum import StrEnum
-from typing import Annotated, Literal, Self
+from typing import Annotated, Any, Literal, Self
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
 from workflows.envs.config import PowderSpec, ScraperSpec, TaskSpec, VialSpec
+from workflows.policies import deep_merge, differences_from
 
 MAX_REGIONS = 96
 MAX_PASSES = 20
@@ -123,3 +125,28 @@ class ScrapeParams(BaseModel):
                     f"only_regions: region {region} does not exist (regions count from 0 to {self.regions - 1})"
                 )
         return self
+
+
+# What of a policy's world (its manifest's env_kwargs) a scraping run takes: the scene it scrapes.
+WORLD_KEYS = ("vial", "scraper", "powder")
+
+
+def with_policy_world(params: ScrapeParams, world: Mapping[str, Any]) -> ScrapeParams:
+    """``params`` in the world its policy learnt in: the policy's vial, scraper and powder, deep-merged
+    under what the run's parameters set themselves (a field given wins; one left out is the policy's,
+    not the default's). ``scrape``, the service and the worker all apply it; applied twice it changes
+    nothing."""
+    given = params.model_dump(mode="json", by_alias=True, exclude_unset=True)
+    merged = dict(given)
+    for key in WORLD_KEYS:
+        learnt = world.get(key)
+        if isinstance(learnt, Mapping) and learnt:
+            merged[key] = deep_merge(learnt, given.get(key) or {})
+    return params if merged == given else ScrapeParams.model_validate(merged)
+
+
+def world_differences(params: ScrapeParams, world: Mapping[str, Any]) -> list[str]:
+    """Where the run's scene differs from the one its policy learnt in, one phrase each:
+    ``"scraper.blade_stiffness 300 (the policy learnt with 700)"``; empty when it is the same."""
+    current = params.model_dump(mode="json", by_alias=True)
+    return differences_from({key: world[key] for key in WORLD_KEYS if key in world}, current)

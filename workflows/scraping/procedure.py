@@ -6,9 +6,11 @@ scraper back, turn the vial by one region. A force over the limit cuts the pass 
 same control step. A retreat the tool cannot follow (jammed) for ``stuck_timeout_s`` puts the run in
 ``needs_attention``: the robot holds still until an operator sends ``reset`` (freed by hand: re-home,
 redo the interrupted pass) or ``abort``. A toppled vial fails the run. A run that scraped every
-selected region succeeds; when it recovered less powder than ``powder_target`` its reason says so,
-how much and why (passes cut by a force limit, passes short of the bottom), and it says so in an
-event, so that a partial success never reads as a plain one.
+selected region succeeds; when a force limit cut any of its passes its reason starts "with warnings:
+N of M passes cut by the force limit" and its ``target_met`` is false (powder taken off over a limit
+was not taken off safely); when it recovered less powder than ``powder_target`` its reason says so,
+how much and why (passes cut by a force limit, passes short of the bottom). Each is also an event,
+so that a partial success never reads as a plain one.
 
 A robot that stops itself (:class:`~workflows.robots.interface.RobotFault`: a reflex, a control
 error) puts the run in ``needs_attention`` with the fault as its reason, as a stuck scraper does; one
@@ -22,6 +24,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections import Counter
 from dataclasses import asdict, dataclass, field
 from enum import StrEnum
 from typing import Any
@@ -149,8 +152,10 @@ class ScrapingRun:
         sink: Sink | None = None,
         commands: CommandSource | None = None,
         telemetry_every: int = 1,
+        world_differences: list[str] | None = None,
     ) -> None:
         self.params = params
+        self.world_differences = list(world_differences or [])
         self.robot = robot
         self.policy = policy
         self.log = sink if isinstance(sink, EventLog) else EventLog(sink or null_sink)
@@ -228,13 +233,22 @@ class ScrapingRun:
         return bool(np.isfinite(self.robot.initial_powder()).all())
 
     def target_met(self) -> bool:
-        """Whether the run recovered ``powder_target``, judged on the figure its summary shows."""
-        return round(self.powder_recovered(), 6) >= self.params.powder_target
+        """Whether the run recovered ``powder_target`` (judged on the figure its summary shows) within
+        its force limits: powder a pass took off before a limit cut it was recovered unsafely, so a run
+        with a pass cut has not met its target, whatever its powder."""
+        return self._passes_cut() == 0 and round(self.powder_recovered(), 6) >= self.params.powder_target
 
     # -- the procedure ----------------------------------------------------------------------------
     def run(self) -> dict[str, Any]:
         self._started = time.monotonic()
         self._set_state(RunState.starting)
+        if self.world_differences:
+            self._event(
+                EventKind.policy_world_differs,
+                "this run's scene is not the one its policy learnt in: "
+                f"{'; '.join(self.world_differences)}; it meets a contact it did not learn",
+                differences=self.world_differences,
+            )
         try:
             outcome = self._scrape_regions()
         except (RobotFault, RobotUnreachable) as err:
@@ -497,13 +511,20 @@ class ScrapingRun:
 
     # -- results ----------------------------------------------------------------------------------
     def _scraped_reason(self) -> str:
-        """The reason of a run that scraped every selected region; when it recovered less powder
-        than its target, how much, and what a chemist should look at (also sent as an event)."""
+        """The reason of a run that scraped every selected region. Passes cut by a force limit come
+        first ("with warnings: 25 of 120 passes cut by the force limit"); then, when it recovered less
+        powder than its target, how much and what a chemist should look at. Each is also an event."""
+        warnings = self._cuts_warning()
+        if warnings:
+            self._event(EventKind.passes_cut, warnings, passes_cut=self._passes_cut(), **self._cuts_by_limit())
+        said = f"{ALL_SCRAPED} with warnings: {warnings}" if warnings else ALL_SCRAPED
         if not self.powder_measured():
-            return f"{ALL_SCRAPED}; powder not measured: this robot has no sensor for it, look at the vial"
-        if self.target_met():
-            return ALL_SCRAPED
+            return f"{said}; powder not measured: this robot has no sensor for it, look at the vial"
         recovered, target = self.powder_recovered(), self.params.powder_target
+        if round(recovered, 6) >= target:
+            if warnings:  # the powder came off, but not within the limits: the target is not met
+                return f"{said}; {_percent_below(recovered)} of the powder recovered, but not within the force limits"
+            return ALL_SCRAPED
         shortfall = (
             f"only {_percent_below(recovered)} of the powder was recovered (target {_percent(target)}): "
             f"{self._why_powder_was_left()}"
@@ -515,7 +536,23 @@ class ScrapingRun:
             powder_target=target,
             passes_cut=self._passes_cut(),
         )
-        return f"{ALL_SCRAPED}, but {shortfall}"
+        return f"{said}; {shortfall}" if warnings else f"{said}, but {shortfall}"
+
+    def _cuts_by_limit(self) -> dict[str, int]:
+        """How many passes each limit cut: ``{"force_limit": 20, "total_force_limit": 5}``."""
+        return dict(Counter(p.cut_by for p in self.record.passes if p.cut_by is not None))
+
+    def _cuts_warning(self) -> str:
+        """``"25 of 120 passes cut by the force limit (|Fz| over 20 N: 20, |F| over 60 N: 5)"``, or ``""``."""
+        cut = self._passes_cut()
+        if not cut:
+            return ""
+        params = self.params
+        limits = {"force_limit": f"|Fz| over {params.force_limit_n:g} N"}
+        if params.total_force_limit_n is not None:
+            limits["total_force_limit"] = f"|F| over {params.total_force_limit_n:g} N"
+        by = ", ".join(f"{limits.get(name, name)}: {count}" for name, count in sorted(self._cuts_by_limit().items()))
+        return f"{cut} of {len(self.record.passes)} passes cut by the force limit ({by})"
 
     def _powder_left_in(self, regions: list[int]) -> float:
         """The fraction of the vial's powder still on the wall of these regions."""
@@ -592,6 +629,7 @@ class ScrapingRun:
             "passes_done": len(self.record.passes),
             "passes_reached_goal": sum(int(p.reached_goal) for p in self.record.passes),
             "passes_cut": self._passes_cut(),
+            "passes_cut_by": self._cuts_by_limit(),
             "duration_s": round(wall, 3),
             "sim_time_s": round(sim_time, 3),
             "real_time_factor": round(sim_time / wall, 2) if wall > 0 else None,
@@ -599,6 +637,7 @@ class ScrapingRun:
             "per_region": [regions[r] for r in sorted(regions)],
             "per_pass": [asdict(p) for p in self.record.passes],
             "events": self.log.events,
+            "world_differences": self.world_differences,
             "params": self.params.model_dump(mode="json", by_alias=True),
         }
 

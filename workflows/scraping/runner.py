@@ -18,11 +18,12 @@ from workflows.envs.config import START_INSIDE_TOP
 from workflows.envs.env import ScrapeEnv
 from workflows.files import atomic_write_json
 from workflows.messages import Message, TelemetryMessage
+from workflows.policies import policy_world
 from workflows.protocols import CommandSource, Policy, Sink, null_sink
 from workflows.robots.faults import StuckScraperFaults
 from workflows.robots.interface import ScrapingRobot
 from workflows.robots.simulated import SimulatedScrapingRobot
-from workflows.scraping.params import ScrapeParams
+from workflows.scraping.params import ScrapeParams, with_policy_world, world_differences
 from workflows.scraping.procedure import EventLog, ScrapingRun
 from workflows.scripted import ScriptedScraper
 
@@ -120,11 +121,17 @@ def run_scrape(
 ) -> dict[str, Any]:
     """Run the whole procedure and return its summary, also written to ``run_dir/summary.json``.
 
+    The run takes its policy's world (:func:`~workflows.scraping.params.with_policy_world`): what
+    ``params`` leaves unset of the vial, scraper and powder is the policy's; where ``params`` sets it
+    otherwise, the run says so in a ``policy_world_differs`` event.
+
     ``telemetry`` (e.g. a Rerun recorder's or a viser view's non-blocking ``sink``) gets every
     message too, telemetry frames with the pass's goal added. ``robot_entry``: see :func:`make_robot`.
     ``robot``: an opened robot to drive instead (e.g. ``workflows.robots.franka.open_for_run``'s);
     the caller closes it.
     """
+    world = policy_world(params.policy)  # the policy's vial, scraper and powder, under what params set
+    params = with_policy_world(params, world)
     simulated = robot if robot is not None else make_robot(params, robot_entry)
     try:
         policy = make_policy(params, simulated)
@@ -133,7 +140,15 @@ def run_scrape(
             out = with_telemetry(out, telemetry, simulated)
         log = EventLog(out)  # the run's events and the fault injector's, in one summary
         driven: ScrapingRobot = StuckScraperFaults(simulated, params.faults, log) if params.faults else simulated
-        run = ScrapingRun(params, driven, policy, sink=log, commands=commands, telemetry_every=telemetry_every)
+        run = ScrapingRun(
+            params,
+            driven,
+            policy,
+            sink=log,
+            commands=commands,
+            telemetry_every=telemetry_every,
+            world_differences=world_differences(params, world),
+        )
         summary = run.run()
     finally:
         if robot is None:

@@ -94,7 +94,13 @@ class CurriculumStage(_Model):
     start: StartRegion
     max_steps: Annotated[int, Field(ge=1, le=MAX_STEPS, description="Step budget of the stage.")]
     promote_at: Annotated[
-        float | None, Field(ge=0.0, le=1.0, description="Evaluation success that ends the stage early.")
+        float | None,
+        Field(
+            ge=0.0,
+            le=1.0,
+            description="Evaluation goal rate (the paper's success: the goal reached in contact, force not "
+            "counted) that ends the stage early.",
+        ),
     ] = None
     reward: Annotated[
         RewardSpec | None,

@@ -40,7 +40,7 @@ logger = logging.getLogger(__name__)
 # The first seed of the kept policy's final evaluation: far from the periodic evaluations' (10,000 on),
 # as `scrapelab evaluate --seed 50000` in docs/results.md.
 FINAL_EVAL_SEED = 50_000
-KEPT_POLICY_FIELDS = ("success_rate", "episodes", "seed", "peak_force_n", "kept_steps")
+KEPT_POLICY_FIELDS = ("success_rate", "goal_rate", "over_limit", "episodes", "seed", "peak_force_n", "kept_steps")
 
 ALGORITHMS: dict[Algo, type[TQC] | type[SAC]] = {Algo.tqc: TQC, Algo.sac: SAC}
 ACTIVATIONS = {"relu": torch.nn.ReLU, "tanh": torch.nn.Tanh, "elu": torch.nn.ELU}
@@ -134,11 +134,14 @@ class EvaluationCallback(BaseCallback):
         self._next_eval += self.run.config.eval.every
         record = self.run.evaluate_now(self.model)
         self.logger.record("eval/success_rate", record["success_rate"])
+        self.logger.record("eval/goal_rate", record["goal_rate"])
         self.logger.record("eval/mean_return", record["mean_return"])
         self.logger.record("eval/stage", self.run.stage_index)
         self.logger.dump(self.num_timesteps)
+        # The curriculum moves on as the paper's does: on the goal reached in contact (goal_rate),
+        # force not counted; what a run reports as its success counts force (success_rate).
         threshold = self.run.current_stage.promote_at
-        if threshold is not None and record["success_rate"] >= threshold:
+        if threshold is not None and record["goal_rate"] >= threshold:
             self.promoted = True
             return False
         return True
@@ -164,6 +167,7 @@ class TrainingRun:
         self.stages = config.stages()
         self.stage_index = 0
         self.best_success = -1.0
+        self.best_goal_rate = -1.0
         self.best_return = -math.inf
         self.metrics_path = self.run_dir / "metrics.jsonl"
         self.eval_observer: EpisodeObserver | None = None
@@ -185,10 +189,12 @@ class TrainingRun:
             **result.as_dict(),
         }
         append_jsonl(self.metrics_path, record)
-        # Best: the highest success, and among equal successes the highest return (with the
-        # force-band reward, the policy that reaches the goal pressing least).
-        if (result.success_rate, result.mean_return) > (self.best_success, self.best_return):
-            self.best_success, self.best_return = result.success_rate, result.mean_return
+        # Best: the highest success within the force limits; among equal, the most goals reached
+        # (the paper's success); then the highest return (with the force-band reward, the policy that
+        # reaches the goal pressing least).
+        ranked = (result.success_rate, result.goal_rate, result.mean_return)
+        if ranked > (self.best_success, self.best_goal_rate, self.best_return):
+            self.best_success, self.best_goal_rate, self.best_return = ranked
             save_model_atomically(model, self.run_dir / "model_best.zip")
             export_policy(model, self.config, self.run_dir / "policy.zip")
         return record
@@ -265,7 +271,7 @@ class TrainingRun:
             evaluation.begin_stage(stage, model.num_timesteps)
             # "Best" is judged on the current stage's task: a policy that mastered an easier stage
             # must not keep model_best.zip from the one that does the final task best.
-            self.best_success, self.best_return = -1.0, -math.inf
+            self.best_success, self.best_goal_rate, self.best_return = -1.0, -1.0, -math.inf
             budget = stage.max_steps + carried
             began = model.num_timesteps
             model.lr_schedule = StageLearningRate(

@@ -8,7 +8,7 @@ from server.api.deps import SessionDep, ViewerDep
 from server.api.responses import AUTH
 from server.jobs import trained_policies
 from server.schemas import PolicyPublic
-from workflows.policies import DEFAULT_POLICY_NAME, SHIPPED_POLICIES
+from workflows.policies import DEFAULT_POLICY_NAME, SHIPPED_POLICIES, policy_world
 
 router = APIRouter(prefix="/policies", tags=["policies"], responses=AUTH)
 
@@ -22,7 +22,9 @@ def read_policies(
     """The policies a scraping or evaluation job may name: the shipped ones ("default" first), then
     those of finished training jobs, newest first (each seed of an experiment, then its best)."""
     shipped = [
-        PolicyPublic(name=p.name, description=p.description, default=p.name == DEFAULT_POLICY_NAME)
+        PolicyPublic(
+            name=p.name, description=p.description, default=p.name == DEFAULT_POLICY_NAME, world=policy_world(p.path)
+        )
         for p in SHIPPED_POLICIES.values()
     ]
     trained = [

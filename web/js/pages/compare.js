@@ -87,7 +87,11 @@ function outcomeTable(kind, jobs) {
       ["Passes cut short", (job) => job.result?.passes_cut ?? "–"],
     );
   }
-  if (kind === "evaluate") rows.push(["Success rate", (job) => fmtPercent(job.result?.success_rate, 0)]);
+  if (kind === "evaluate") {
+    rows.push(["Success within the force limits", (job) => fmtPercent(job.result?.success_rate, 0)]);
+    rows.push(["Reached the goal (force not counted)", (job) => fmtPercent(job.result?.goal_rate, 0)]);
+    rows.push(["Episodes over the |F| limit", (job) => fmtPercent(job.result?.over_limit, 0)]);
+  }
   if (kind === "train") {
     rows.push(
       ["Seeds", (job) => (job.result?.table || []).length || "–"],

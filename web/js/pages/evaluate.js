@@ -41,7 +41,10 @@ export async function evaluatePage(root, job) {
         { class: "stats row" },
         h("dt", {}, "Policy"), h("dd", {}, next.params.policy),
         h("dt", {}, "Task"), h("dd", {}, r.env_id || next.params.env_id || "the policy's own"),
-        h("dt", {}, "Success rate"), h("dd", { "data-testid": "success-rate" }, fmtPercent(r.success_rate, 0)),
+        h("dt", {}, "Success within the force limits"), h("dd", { "data-testid": "success-rate" }, fmtPercent(r.success_rate, 0)),
+        Number.isFinite(r.goal_rate) ? [h("dt", {}, "Reached the goal (force not counted)"), h("dd", { "data-testid": "goal-rate" }, fmtPercent(r.goal_rate, 0))] : null,
+        Number.isFinite(r.over_fz_limit) ? [h("dt", {}, `Over the |Fz| limit (${fmtNumber(r.force_limit_n, 0)} N)`), h("dd", { "data-testid": "over-fz-limit" }, `${fmtPercent(r.over_fz_limit, 0)} of episodes, peak ${fmtNumber(r.peak_fz_n, 1)} N`)] : null,
+        Number.isFinite(r.over_limit) ? [h("dt", {}, `Over the |F| limit (${fmtNumber(r.total_force_limit_n, 0)} N)`), h("dd", { "data-testid": "over-limit" }, `${fmtPercent(r.over_limit, 0)} of episodes, peak ${fmtNumber(r.peak_force_n, 1)} N`)] : null,
         h("dt", {}, "Mean return"), h("dd", {}, fmtNumber(r.mean_return, 1)),
         h("dt", {}, "Mean length"), h("dd", {}, `${fmtNumber(r.mean_length, 1)} steps`),
       ),
@@ -49,8 +52,8 @@ export async function evaluatePage(root, job) {
         ? h(
             "table",
             { class: "files episodes" },
-            h("thead", {}, h("tr", {}, ["Seed", "Success", "Return", "Steps", "Powder removed"].map((c, i) => h("th", { scope: "col", class: i > 1 ? "num" : null }, c)))),
-            h("tbody", {}, metrics.episodes.map((e) => h("tr", {}, h("td", {}, e.seed), h("td", {}, e.success ? "yes" : "no"), h("td", { class: "num" }, fmtNumber(e.return, 1)), h("td", { class: "num" }, e.length), h("td", { class: "num" }, fmtPercent(e.powder_removed))))),
+            h("thead", {}, h("tr", {}, ["Seed", "Success", "Peak |F| (N)", "Return", "Steps", "Powder removed"].map((c, i) => h("th", { scope: "col", class: i > 1 ? "num" : null }, c)))),
+            h("tbody", {}, metrics.episodes.map((e) => h("tr", {}, h("td", {}, e.seed), h("td", {}, episodeVerdict(e)), h("td", { class: "num" }, fmtNumber(e.peak_force_n, 1)), h("td", { class: "num" }, fmtNumber(e.return, 1)), h("td", { class: "num" }, e.length), h("td", { class: "num" }, fmtPercent(e.powder_removed))))),
           )
         : null,
     );
@@ -83,4 +86,10 @@ export async function evaluatePage(root, job) {
     alerts.dispose();
     viewers.dispose();
   };
+}
+
+/** An episode's success as the evaluation counts it: an episode over a force limit is not one. */
+function episodeVerdict(e) {
+  if (e.success) return "yes";
+  return e.reached_goal && e.within_limits === false ? "no: over a force limit" : "no";
 }

@@ -401,7 +401,8 @@ function renderPasses(body, summary, seen) {
 
 function targetWords(r) {
   if (powderUnmeasured(r)) return "not judged (powder not measured)";
-  return r.target_met ? "met" : "not met";
+  if (r.target_met) return "met";
+  return r.passes_cut > 0 ? "not met (passes were cut by a force limit)" : "not met";
 }
 
 function showResult(card, job) {

@@ -38,7 +38,10 @@ export async function submitPage(root, kind = "scrape", query = new URLSearchPar
   const spec = FORMS[kind] || FORMS.scrape;
   const form = new ParamForm(kind);
   const [listed, robots] = await Promise.all([listedPolicies(), kind === "scrape" ? configuredRobots() : []]);
-  const policies = { trained: await trainedPolicies(listed), shipped: listed.filter((p) => !p.name.startsWith("job:")) };
+  const shipped = listed.filter((p) => !p.name.startsWith("job:"));
+  const worlds = Object.fromEntries(listed.map((p) => [p.name, p.world || {}]));
+  worlds.default = shipped.find((p) => p.default)?.world || {};
+  const policies = { trained: await trainedPolicies(listed), shipped, worlds };
   const body = spec.build(form, policies, robots);
   const submit = h("button", { type: "submit", class: "primary", "data-testid": "submit" }, `Start ${spec.title.toLowerCase()}`);
   const writeNote = h("p", { class: "note", role: "note" });
@@ -54,10 +57,8 @@ export async function submitPage(root, kind = "scrape", query = new URLSearchPar
   // "Evaluate" / "Scrape with this policy" on a training page open the form with its policy chosen.
   const asked = query.get("policy");
   const policyInput = el.querySelector('[data-field="policy"] select');
-  if (asked && policyInput && [...policyInput.options].some((option) => option.value === asked)) {
-    policyInput.value = asked;
-    policyInput.dispatchEvent(new Event("change", { bubbles: true }));
-  }
+  if (asked && policyInput && [...policyInput.options].some((option) => option.value === asked)) policyInput.value = asked;
+  policyInput?.dispatchEvent(new Event("change", { bubbles: true })); // the chosen policy's world, shown
   // The service is the one place that validates (the same message in the CLI, the API and here),
   // so the browser's own validation is off and every value goes to the service as typed.
   el.addEventListener("submit", async (event) => {
@@ -230,7 +231,40 @@ function policySelect(form, policies, named) {
   field.classList.add("wide");
   const labels = Object.fromEntries([...choices, ...trained]);
   for (const option of field.input.options) option.textContent = labels[option.value] || option.value;
+  field.append(policyWorld(form, field.input, policies.worlds || {}, named.component === "ScrapeParams"));
   return field;
+}
+
+// What of a policy's world a scraping run takes (its scene); an evaluation takes all of it.
+const SCENE = ["vial", "scraper", "powder"];
+
+/** `{"scraper": {"blade_stiffness": 700}}` as `[["scraper.blade_stiffness", 700]]`. */
+function leaves(world, prefix = "") {
+  return Object.entries(world).flatMap(([key, value]) =>
+    value && typeof value === "object" && !Array.isArray(value) ? leaves(value, `${prefix}${key}.`) : [[`${prefix}${key}`, value]],
+  );
+}
+
+/** A note under the policy: the world it learnt in (its manifest's vial, scraper, powder, reward).
+ * On a scraping form the policy's scene is filled into the fields it names, so that what is sent
+ * is what the policy learnt on unless changed; a policy chosen after it gives the fields back. */
+function policyWorld(form, select, worlds, fillsScene) {
+  const note = h("p", { class: "note policy-world", "data-testid": "policy-world", role: "status" });
+  let filled = [];
+  select.addEventListener("change", () => {
+    for (const [path, initial] of filled) form.setShown(path, initial);
+    const learnt = leaves(worlds[select.value] || {});
+    const scene = fillsScene ? learnt.filter(([path]) => SCENE.includes(path.split(".")[0]) && form.has(path)) : [];
+    filled = scene.map(([path]) => [path, form.initialOf(path)]);
+    for (const [path, value] of scene) form.setShown(path, value);
+    const said = learnt.map(([path, value]) => `${path} ${value ?? "none"}`).join(", ");
+    note.textContent = !learnt.length
+      ? ""
+      : fillsScene
+        ? `This policy learnt with ${said}; its scene is filled in below: change it to run the policy in another.`
+        : `This policy learnt with ${said}; it is evaluated so unless the task says otherwise.`;
+  });
+  return note;
 }
 
 function scrapeForm(form, policies, robots) {

@@ -12,6 +12,7 @@ import { viewersCard } from "./viewers.js";
 
 const SEED_COLORS = ["#1f5fbf", "#b3261e", "#1b7a3a", "#8a4f00", "#6b1fa3", "#00707a", "#a3004f", "#4d5b00"];
 const MEAN_COLOR = "#111111";
+const GOAL_COLOR = "#6b6f76"; // the goal reached, force not counted (the paper's success)
 
 export async function trainPage(root, job) {
   let stream = null; // opened once the page is drawn; any handler may end it
@@ -38,7 +39,7 @@ export async function trainPage(root, job) {
     seedsTable,
   );
 
-  const successChart = lineChart({ title: "Evaluation success rate over training steps", xLabel: "environment steps (per seed)", yLabel: "success rate (%)", emptyText: "No evaluation yet", xName: "steps" });
+  const successChart = lineChart({ title: "Evaluation success within the force limits over training steps", xLabel: "environment steps (per seed)", yLabel: "success rate (%)", emptyText: "No evaluation yet", xName: "steps" });
   const returnChart = lineChart({ title: "Mean evaluation return over training steps", xLabel: "environment steps (per seed)", yLabel: "mean return", emptyText: "No evaluation yet", xName: "steps" });
   const seedCount = (job.params.seeds || [job.params.seed]).length;
   const explain = seedCount > 1 ? `Thin lines: each of the ${seedCount} seeds; thick line: their mean, shaded ± one standard error.` : "One seed.";
@@ -49,7 +50,7 @@ export async function trainPage(root, job) {
     { class: "card wide", "aria-labelledby": "curves-title", "data-testid": "curves" },
     h("h2", { id: "curves-title" }, "Learning curves"),
     h("p", { class: "hint" }, explain, " Updated ", metricsAge.el),
-    h("div", { class: "two-charts" }, h("div", {}, h("h3", {}, "Success rate"), successChart.el), h("div", {}, h("h3", {}, "Return"), returnChart.el)),
+    h("div", { class: "two-charts" }, h("div", {}, h("h3", {}, "Success within the force limits"), successChart.el), h("div", {}, h("h3", {}, "Return"), returnChart.el)),
   );
   const stagesCard = h("section", { class: "card", "aria-labelledby": "stages-title", "data-testid": "curriculum" });
   const models = filesList(job.id, { title: "Saved models", filter: (f) => f.path.endsWith(".zip"), emptyText: "No model saved yet (the first checkpoint comes after a few thousand steps)." });
@@ -180,7 +181,13 @@ function drawCurves(metrics, successChart, returnChart) {
     }
     return { series, bands };
   };
-  successChart.draw({ ...curve("success_rate", 100), yMin: 0, yMax: 100 });
+  // Success counts force (an episode over a limit is not one); beside it, the paper's criterion.
+  const success = curve("success_rate", 100);
+  const goal = many
+    ? (metrics.mean?.goal_rate || []).map((m) => [m.steps, m.mean * 100])
+    : (seeds[0]?.[1].evals || []).filter((e) => Number.isFinite(e.goal_rate)).map((e) => [e.steps, e.goal_rate * 100]);
+  if (goal.length) success.series.push({ name: many ? "mean goal reached, force not counted" : "goal reached, force not counted", color: GOAL_COLOR, width: 1.5, markers: false, unit: "%", points: goal });
+  successChart.draw({ ...success, yMin: 0, yMax: 100 });
   returnChart.draw(curve("mean_return", 1));
 }
 

@@ -494,6 +494,8 @@ class FrankaScrapingRobot:
         .. warning:: ``NEWTONS_PER_ACTION`` is the pybullet arm's stiffness against glass; a real arm's
            (and the MuJoCo rig's) differs, so the cap holds the force near, not at, ``press_force_n``.
         """
+        if self.press_force_n is None:  # the cap off: the policy's action as it is ("off" means off)
+            return action
         tcp = self.to_task(self._tcp())
         local = tcp - floor_centre(self.spec.vial)
         vial = self.spec.vial
@@ -502,8 +504,6 @@ class FrankaScrapingRobot:
         if inside:
             clearance = max(wall_reach_y(self.spec, float(local[0])) - float(local[1]) - _CLEARANCE_MARGIN, 0.0)
             action[1] = min(action[1], max(clearance / self.max_step, 0.2))
-        if self.press_force_n is None:
-            return action
         force = self._last_force * np.array([1.0, 1.0, 0.0])
         magnitude = float(np.linalg.norm(force))
         if magnitude > 1e-6:
