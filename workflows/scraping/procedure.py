@@ -516,7 +516,7 @@ class ScrapingRun:
         powder than its target, how much and what a chemist should look at. Each is also an event."""
         warnings = self._cuts_warning()
         if warnings:
-            self._event(EventKind.passes_cut, warnings, passes_cut=self._passes_cut(), **self._cuts_by_limit())
+            self._event(EventKind.passes_cut, warnings, passes_cut=self._passes_cut(), cut_by=self._cuts_by_limit())
         said = f"{ALL_SCRAPED} with warnings: {warnings}" if warnings else ALL_SCRAPED
         if not self.powder_measured():
             return f"{said}; powder not measured: this robot has no sensor for it, look at the vial"

@@ -58,7 +58,9 @@ def submit_job(
 
     kind = JobKind(body.kind)
     try:
-        public, worker = validate_params(kind, body.params.model_dump(mode="json", by_alias=True), policy_of)
+        # What the client gave (unset fields left out): its policy's world fills them before the defaults do.
+        given = body.params.model_dump(mode="json", by_alias=True, exclude_unset=True)
+        public, worker = validate_params(kind, given, policy_of)
         robot = settings.robot_registry.resolve(str(public["robot"])) if kind is JobKind.scrape else None
     except (PolicyRefError, UnknownRobot) as err:
         field = err.field if isinstance(err, PolicyRefError) else "robot"
