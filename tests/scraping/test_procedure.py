@@ -300,15 +300,14 @@ def test_a_missing_policy_file_is_refused_before_the_run_starts(tmp_path):
     assert recorder.messages == [] and not (tmp_path / "summary.json").exists()
 
 
-def test_the_force_aware_policy_keeps_under_the_limit_without_the_press_cap():
-    """``force_v1`` (issue 14) on the flexible blade it was trained on: with the controller's press cap
-    off, every pass reaches the goal in contact, none is cut, no force reaches 20 N, powder comes off."""
-    params = ScrapeParams(
-        policy="force_v1", regions=2, passes=2, press_force_n=None, scraper={"blade_stiffness": 700.0}, seed=0
-    )
-    summary = run_scrape(params)
+def test_the_force_aware_policy_in_its_world_reaches_every_goal_uncut():
+    """``force_v1`` (issue 14) as a user gets it: on the flexible blade its manifest names (applied
+    without being asked) and with the controller's press cap on, every pass reaches the goal in
+    contact and none is cut. (With the cap off it is not safe by itself: docs/results.md (e).)"""
+    summary = run_scrape(ScrapeParams(policy="force_v1", regions=2, passes=2, seed=0))
+    assert summary["params"]["scraper"]["blade_stiffness"] == 700.0
     assert summary["state"] == "succeeded"
     assert summary["passes_reached_goal"] == 4 and summary["passes_cut"] == 0
     for result in summary["per_pass"]:
-        assert result["peak_force_n"] < 20.0 and result["contact_ratio"] > 0.2
+        assert result["peak_fz_n"] < 20.0 and result["contact_ratio"] > 0.2
     assert summary["powder_recovered"] > 0.05

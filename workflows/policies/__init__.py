@@ -40,8 +40,9 @@ SHIPPED_POLICIES: dict[str, ShippedPolicy] = {
         ShippedPolicy(
             "force_v1",
             "tqc_force_band_flexible_v1.zip",
-            "TQC + HER on the force-band reward with a flexible blade (issue 14): keeps |F| under 20 N "
-            "by itself, no press cap needed; simulate it with scraper.blade_stiffness 700",
+            "TQC + HER on the force-band reward with a flexible blade (issue 14), run on its blade "
+            "(scraper.blade_stiffness 700, from its manifest): no pass cut with the press cap on; with the "
+            "cap off, half of a 24 x 5 run's passes go over 20 N",
         ),
     )
 }
