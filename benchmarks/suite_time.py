@@ -2,6 +2,7 @@
 
     python benchmarks/suite_time.py                      # the fast tier, then everything
     python benchmarks/suite_time.py --tiers fast --busy 2  # with two busy loops beside it
+    python benchmarks/suite_time.py --tiers all --workers 2  # on two pytest-xdist workers
 
 Clones HEAD into a temporary directory, runs ``scripts/bootstrap test`` there (a fresh ``.venv``;
 pip's cache makes it minutes), then each tier serially under ``scripts/contain.py`` (a deadline, and
@@ -28,7 +29,7 @@ TIERS = {"fast": ["-m", "fast"], "all": []}
 SUMMARY = re.compile(r"^=*\s*(\d+ (?:passed|failed|errors?)\b.*?) in [\d.]+s", re.MULTILINE)
 
 
-def run_tier(clone: Path, tier: str, deadline: float) -> tuple[float, str, int]:
+def run_tier(clone: Path, tier: str, deadline: float, workers: int = 0) -> tuple[float, str, int]:
     command = [
         sys.executable,
         str(clone / "scripts" / "contain.py"),
@@ -44,6 +45,7 @@ def run_tier(clone: Path, tier: str, deadline: float) -> tuple[float, str, int]:
         "-p",
         "no:cacheprovider",
         *TIERS[tier],
+        *(["-n", str(workers)] if workers else []),
     ]
     begun = time.monotonic()
     done = subprocess.run(command, cwd=clone, capture_output=True, text=True)
@@ -62,6 +64,7 @@ def main() -> int:
     parser.add_argument("--busy", type=int, default=0, help="busy loops (yes > /dev/null) beside the runs")
     parser.add_argument("--deadline", type=float, default=3600, help="seconds a tier may take")
     parser.add_argument("--keep", action="store_true", help="keep the clone (its pytest-<tier>.log files)")
+    parser.add_argument("--workers", type=int, default=0, help="pytest-xdist workers (-n N); 0: serial, as CI")
     args = parser.parse_args()
     tiers = [t for t in args.tiers.split(",") if t]
     unknown = [t for t in tiers if t not in TIERS]
@@ -72,7 +75,11 @@ def main() -> int:
     clone = where / "scrapelab"
     subprocess.run(["git", "clone", "--quiet", str(ROOT), str(clone)], check=True)
     head = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=clone, capture_output=True, text=True)
-    print(f"commit {head.stdout.strip()}, {os.cpu_count()} cores, busy loops: {args.busy}", flush=True)
+    print(
+        f"commit {head.stdout.strip()}, {os.cpu_count()} cores, busy loops: {args.busy}, "
+        f"workers: {args.workers or 'serial'}",
+        flush=True,
+    )
     begun = time.monotonic()
     subprocess.run(["./scripts/bootstrap", "test"], cwd=clone, check=True, capture_output=True)
     print(f"bootstrap: {time.monotonic() - begun:.0f} s", flush=True)
@@ -82,7 +89,7 @@ def main() -> int:
     failed = False
     try:
         for tier in tiers:
-            took, summary, code = run_tier(clone, tier, args.deadline)
+            took, summary, code = run_tier(clone, tier, args.deadline, args.workers)
             times[tier] = took
             failed |= code != 0
             load = ", ".join(f"{x:.1f}" for x in os.getloadavg())
