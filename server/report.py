@@ -30,7 +30,7 @@ LENGTHS_M = {
 }  # fmt: skip
 CUT_WORDS = {
     None: "not cut",
-    "force_limit": "pressing force limit",
+    "force_limit": "|Fz| limit (along the tool)",
     "total_force_limit": "total force limit",
     "stuck": "stuck scraper",
     "abort": "aborted",
@@ -188,7 +188,8 @@ def force_chart(frames: list[dict[str, Any]], limit: float | None, total_limit: 
         f'<text x="14" y="{(top + h - bottom) / 2}" text-anchor="middle" font-size="12" fill="#3a424b" '
         f'transform="rotate(-90 14 {(top + h - bottom) / 2})">force (N)</text></svg>'
         '<figcaption><span class="swatch" style="border-color:#1f5fbf"></span>|F| (total) '
-        '<span class="swatch" style="border-color:#17663a"></span>|Fz| (pressing into the wall)</figcaption></figure>'
+        '<span class="swatch" style="border-color:#17663a"></span>|Fz| (along the tool: the blade\'s drag; world z, '
+        "the tool's axis held vertical)</figcaption></figure>"
     )
 
 

@@ -12,8 +12,7 @@ from typing import Any
 import numpy as np
 
 from workflows.envs.config import TaskSpec
-from workflows.envs.panda import FORCE_SCALE, NEWTONS_PER_ACTION
-from workflows.envs.task import VIAL_POSITION
+from workflows.envs.world import FORCE_SCALE, NEWTONS_PER_ACTION, VIAL_POSITION
 
 
 class ScriptedScraper:

@@ -12,7 +12,7 @@ from stable_baselines3.common.env_checker import check_env as sb3_check_env
 
 from workflows import ENV_IDS
 from workflows.envs.config import DomainRandomisation, TaskSpec
-from workflows.envs.task import VIAL_POSITION, wall_reach_y
+from workflows.envs.world import VIAL_POSITION, wall_reach_y
 
 EVERYTHING = {
     "vial": {

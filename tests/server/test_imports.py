@@ -8,7 +8,7 @@ import sys
 
 import pytest
 
-HEAVY = ("torch", "stable_baselines3", "sb3_contrib", "pybullet", "gymnasium")
+HEAVY = ("torch", "stable_baselines3", "sb3_contrib", "pybullet", "gymnasium", "panda_gym")
 
 # Imports one module in a fresh interpreter, recording for each module the module that imported it
 # (the first frame outside importlib when a finder is first asked for it).
@@ -70,3 +70,24 @@ def test_the_check_names_who_imported_a_heavy_package():
     chains = heavy_imports("workflows.envs.registration")
     assert chains.keys() == {"gymnasium"}
     assert chains["gymnasium"].endswith("<- workflows.envs.registration <- __main__")
+
+
+# The processes beside a run that draw or drive it, not simulate it: each starts without the physics
+# engine (~0.3 s of panda-gym and scipy a process, paid by every job's recorder, viewer and replay).
+TELEMETRY_AND_DRIVER = [
+    "workflows.telemetry.rerun_recording",
+    "workflows.telemetry.viser_view",
+    "workflows.telemetry.trajectory",
+    "workflows.telemetry.subprocess_host",
+    "server.replay",
+    "server.recording_rebuild",
+    "workflows.robots.franka.robot",
+]
+
+
+@pytest.mark.parametrize("module", TELEMETRY_AND_DRIVER)
+def test_the_recorder_viewers_and_the_arms_driver_load_no_physics_engine(module):
+    chains = heavy_imports(module)
+    assert not chains, f"{module} must not load these (the world's numbers are in workflows.envs.world):\n" + (
+        "\n".join(f"{package}: {chain}" for package, chain in chains.items())
+    )

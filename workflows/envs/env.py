@@ -17,7 +17,8 @@ from panda_gym.envs.core import RobotTaskEnv
 from workflows.envs.config import START_INSIDE_TOP, START_OUTSIDE, RewardSpec, StartRegion, TaskSpec, task_spec
 from workflows.envs.panda import PandaScraper
 from workflows.envs.sim import ScrapeSim
-from workflows.envs.task import VIAL_POSITION, Scrape
+from workflows.envs.task import Scrape
+from workflows.envs.world import VIAL_POSITION
 
 # Physics at 1/500 s with 20 substeps, as panda-gym: a control step is 40 ms (25 Hz).
 N_SUBSTEPS = 20

@@ -13,6 +13,7 @@ from panda_gym.envs.core import PyBulletRobot
 from workflows.envs.config import ForceSensorRandomisation, ScraperSpec
 from workflows.envs.scraper_urdf import BLADE_LINK, HANDLE_LINK, TIP_LINK, panda_with_scraper_urdf
 from workflows.envs.sim import ScrapeSim
+from workflows.envs.world import FORCE_SCALE
 
 ARM_JOINTS = np.arange(7)
 FINGER_JOINTS = np.array([9, 10])
@@ -21,11 +22,7 @@ TOOL_ORIENTATION = np.array([1.0, 0.0, 0.0, 0.0])
 NEUTRAL_JOINTS = np.array([0.0, 0.41, 0.0, -1.85, 0.0, 2.26, 0.79])
 _DAMPING_MATRIX = (1e-3) ** 2 * np.eye(6)  # damped least squares: well-posed near singularities
 _ORIGIN = [0.0, 0.0, 0.0]
-# Against glass the position-servoed arm presses with about this many newtons per unit of action
-# into the wall (measured: 0.01 -> 1.6 N, 0.05 -> 9.6 N); controllers that regulate force use it.
-NEWTONS_PER_ACTION = 160.0
 BLADE_DAMPING = 2.0  # N s/m per contact point of a flexible blade (ScraperSpec.blade_stiffness)
-FORCE_SCALE = 10.0  # N; observed force is tanh(F / FORCE_SCALE), inside the declared bounds [-1, 1]
 
 
 class PandaScraper(PyBulletRobot):

@@ -14,10 +14,8 @@ from panda_gym.envs.core import Task
 from workflows.envs.config import ForceBandSpec, RewardVariant, TaskSpec, VialSpec
 from workflows.envs.powder import PowderMap
 from workflows.envs.sim import ScrapeSim
+from workflows.envs.world import VIAL_BASE_YAW, VIAL_POSITION, floor_centre, wall_reach_y
 
-VIAL_POSITION = np.array([0.0, 0.0, 0.0])  # centre of the vial's footprint on the bench
-# The vial's local +x axis faces the tool (world +y) when it has not been rotated.
-VIAL_BASE_YAW = math.pi / 2
 # Centre of mass of the glass, above the inner floor (pybullet places and reports bodies by it).
 _COM_HEIGHT_FRACTION = 0.4
 R_CONTACT = -1.0
@@ -27,20 +25,6 @@ _WALL_NORMAL_MAX_Z = 0.7
 _MIN_COLLISION_WALL = 0.006
 _MAX_COMPOUND = 16
 _IDENTITY = (0.0, 0.0, 0.0, 1.0)
-
-
-def floor_centre(vial: VialSpec) -> np.ndarray:
-    """The centre of the vial's inner floor when it stands upright at its place, world frame, m."""
-    return VIAL_POSITION + np.array([0.0, 0.0, vial.floor_thickness])
-
-
-def wall_reach_y(spec: TaskSpec, x: float, vial: VialSpec | None = None) -> float:
-    """How far along +y (from the vial axis) the TCP can go at lateral offset ``x`` before the flat
-    blade rests against the curved wall in front of it, m (``vial``: the episode's, default the spec's)."""
-    vial = vial or spec.vial
-    reach = vial.inner_radius * math.cos(math.pi / vial.segments)  # flat segments lie a bit inside
-    corner = abs(x) + spec.scraper.blade_width / 2
-    return math.sqrt(max(reach**2 - corner**2, 0.0)) - spec.scraper.blade_thickness / 2
 
 
 class ScraperTool(Protocol):

@@ -7,8 +7,7 @@ from typing import Any
 import numpy as np
 
 from workflows.envs.env import ScrapeEnv
-from workflows.envs.panda import NEWTONS_PER_ACTION
-from workflows.envs.task import wall_reach_y
+from workflows.envs.world import NEWTONS_PER_ACTION, wall_reach_y
 from workflows.robots.interface import Feedback
 
 _PRESS_MEMORY_STEPS = 5

@@ -56,8 +56,22 @@ class ScrapeParams(BaseModel):
     powder: PowderSpec = PowderSpec()
     regions: Annotated[int, Field(ge=1, le=MAX_REGIONS, description="Regions of the wall, each 2*pi/regions.")] = 24
     passes: Annotated[int, Field(ge=1, le=MAX_PASSES, description="Passes per region.")] = 5
-    force_limit_n: Annotated[float, Field(gt=0.0, le=200.0, description="|Fz| that cuts a pass, N.")] = 20.0
-    total_force_limit_n: Annotated[float | None, Field(gt=0.0, le=500.0, description="|F| that cuts a pass, N.")] = None
+    force_limit_n: Annotated[
+        float,
+        Field(
+            gt=0.0,
+            le=200.0,
+            description="|Fz| that cuts a pass, N: the force along the tool (world z, the tool's axis while it "
+            "is held vertical, as the paper's flange F/T sensor reads it): the blade's drag, not its press into "
+            "the glass.",
+        ),
+    ] = 20.0
+    total_force_limit_n: Annotated[
+        float | None,
+        Field(
+            gt=0.0, le=500.0, description="|F| that cuts a pass, N: bounds the press into the glass (horizontal) too."
+        ),
+    ] = None
     press_force_n: Annotated[
         float | None,
         Field(

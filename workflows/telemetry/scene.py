@@ -25,7 +25,7 @@ import numpy as np
 from workflows.envs.config import PowderSpec, ScraperSpec, TaskSpec, VialSpec, task_spec
 from workflows.envs.powder import PowderMap
 from workflows.envs.scraper_urdf import panda_with_scraper_urdf
-from workflows.envs.task import VIAL_BASE_YAW, floor_centre, wall_reach_y
+from workflows.envs.world import VIAL_BASE_YAW, floor_centre, wall_reach_y
 from workflows.messages import EventKind, EventMessage, Message, TelemetryMessage
 
 # Where PandaScraper puts the arm's base (its default ``base_position``, workflows/envs/panda.py).

@@ -16,7 +16,7 @@ from gymnasium import spaces
 
 import workflows.envs.registration  # noqa: F401  (registers the environments)
 from workflows.envs.config import RewardSpec, StartRegion
-from workflows.envs.task import floor_centre
+from workflows.envs.world import floor_centre
 
 POSITION_SCALE = 100.0  # observation units per metre: centimetres
 

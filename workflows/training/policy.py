@@ -22,7 +22,7 @@ from stable_baselines3 import SAC
 from stable_baselines3.common.base_class import BaseAlgorithm
 
 from workflows.envs.config import VialSpec
-from workflows.envs.task import floor_centre
+from workflows.envs.world import floor_centre
 from workflows.files import write_atomically
 from workflows.policies import DEFAULT_POLICY as DEFAULT_POLICY  # re-exported
 from workflows.training.config import Algo, TrainConfig

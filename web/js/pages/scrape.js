@@ -1,4 +1,4 @@
-// A scraping run: live forces with the |Fz| limit, TCP height, progress, powder, the stuck
+// A scraping run: live forces (along the tool, into the wall) with their limits, TCP height, progress, powder, the stuck
 // scraper banner with Reset/Abort, the 3D view and Rerun viewer, the event log and the files.
 
 import { get, TERMINAL } from "../api.js";
@@ -95,24 +95,27 @@ export async function scrapePage(root, job) {
   // Forces and height
   const limit = job.params.force_limit_n;
   const totalLimit = job.params.total_force_limit_n;
-  // The limit is on Fz (the press against the wall): its lines go on the Fz chart only; the drag
-  // along the wall (Fx, Fy) and |F| have a chart of their own, with the |F| limit where one is set.
+  // Forces are the contact force on the scraper in world axes: z up, the tool's axis while it is held
+  // vertical (the paper's F/T sensor sits on the flange, its z along the tool). So Fz is the drag of
+  // the blade sliding down the wall, and the force into the glass is horizontal (Fx, Fy: the wall's
+  // normal is horizontal). The |Fz| limit (the paper's) goes on the Fz chart only; Fx, Fy and |F|
+  // have a chart of their own, with the |F| limit where one is set.
   const chartOptions = { xLabel: "simulated time (s)", xName: "t", xUnit: "s", emptyText: "No telemetry yet" };
-  const forceChart = lineChart({ ...chartOptions, title: "Press of the blade against the wall, Fz, over simulated time, with its limit", yLabel: "Fz (N)" });
-  const dragChart = lineChart({ ...chartOptions, title: "Drag of the blade along the wall, Fx and Fy, and the total force |F|, over simulated time", yLabel: "force (N)" });
+  const forceChart = lineChart({ ...chartOptions, title: "Force along the tool, Fz (the blade's drag as it slides), over simulated time, with its limit", yLabel: "Fz (N)" });
+  const dragChart = lineChart({ ...chartOptions, title: "Force into the wall, Fx and Fy (horizontal), and the total force |F|, over simulated time", yLabel: "force (N)" });
   const forceNow = { fx: liveValue("–"), fy: liveValue("–"), fz: liveValue("–", { "data-testid": "fz" }) };
   const forceCard = h(
     "section",
     { class: "card wide", "aria-labelledby": "force-title", "data-testid": "forces" },
     h("h2", { id: "force-title" }, "Forces on the scraper"),
     h("p", { class: "readout" }, "Fx ", forceNow.fx.el, " · Fy ", forceNow.fy.el, " · Fz ", forceNow.fz.el),
-    h("div", { class: "two-charts" }, h("div", { "data-testid": "fz-chart" }, h("h3", {}, `Press against the wall: Fz, limit ±${limit} N`), forceChart.el), h("div", { "data-testid": "drag-chart" }, h("h3", {}, totalLimit ? `Drag along the wall: Fx, Fy and |F|, limit ${totalLimit} N` : "Drag along the wall: Fx, Fy and |F|"), dragChart.el)),
+    h("div", { class: "two-charts" }, h("div", { "data-testid": "fz-chart" }, h("h3", {}, `Along the tool: Fz, limit ±${limit} N`), forceChart.el), h("div", { "data-testid": "drag-chart" }, h("h3", {}, totalLimit ? `Into the wall: Fx, Fy and |F|, limit ${totalLimit} N` : "Into the wall: Fx, Fy and |F| (no limit set)"), dragChart.el)),
     h("p", { class: "hint" }, `A pass is cut when |Fz| exceeds ${limit} N${totalLimit ? ` or |F| exceeds ${totalLimit} N` : ""}. Point at a chart to read its values; drag across it to zoom in.`),
     h(
       "p",
       { class: "hint safety", "data-testid": "glass-note" },
-      "For a glass vial: the press against the wall (Fz) is what can crack the glass or push the vial over, which is why the paper's procedure stops a pass above 20 N. ",
-      "Fx and Fy are the blade dragging along the wall, taken by the rack; they are not limited unless |F| has a limit. Keep the limit at 20 N or below for glass, lower for thin-walled vials.",
+      "Forces are in world axes, z up: the tool's axis while it is held vertical, as the paper's F/T sensor on the flange measures it. ",
+      `For a glass vial: the force into the glass is horizontal (Fx, Fy: the wall's normal is horizontal), and it is what can crack the glass or push the vial over. The paper's 20 N limit is on Fz, along the tool: the drag of the blade sliding down, not its press. ${totalLimit ? `The |F| limit (${totalLimit} N) bounds the press too.` : "Nothing limits the press unless |F| has a limit: set one (total_force_limit_n) for glass, lower for thin-walled vials."}`,
     ),
   );
   const heightChart = lineChart({ ...chartOptions, title: "Height of the blade tip above the vial floor", yLabel: "TCP height (mm)" });

@@ -50,8 +50,7 @@ import franky
 import numpy as np
 
 from workflows.envs.config import TaskSpec
-from workflows.envs.panda import FORCE_SCALE, NEWTONS_PER_ACTION
-from workflows.envs.task import floor_centre, wall_reach_y
+from workflows.envs.world import FORCE_SCALE, NEWTONS_PER_ACTION, floor_centre, wall_reach_y
 from workflows.robots.franka.channel import RigChannel, RigChannelError
 from workflows.robots.franka.config import (
     JOINT_LOWER,
