@@ -17,6 +17,10 @@ from typing import Protocol
 
 import numpy as np
 
+# The controller's press cap by default, N: the normal force it lets a policy press with (a run's
+# ``press_force_n``; None turns the cap off). One figure, read by the run's parameters and both robots.
+PRESS_FORCE_N = 10.0
+
 
 @dataclass
 class Feedback:

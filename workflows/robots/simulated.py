@@ -8,7 +8,7 @@ import numpy as np
 
 from workflows.envs.env import ScrapeEnv
 from workflows.envs.world import NEWTONS_PER_ACTION, wall_reach_y
-from workflows.robots.interface import Feedback
+from workflows.robots.interface import PRESS_FORCE_N, Feedback
 
 _PRESS_MEMORY_STEPS = 5
 _CLEARANCE_MARGIN = 0.001  # m: slow down this far before the modelled wall (polygon, rotation, tolerances)
@@ -24,7 +24,9 @@ class SimulatedScrapingRobot:
     the scraper wedges in the vial; :meth:`free_tool` is the operator freeing it.
     """
 
-    def __init__(self, env: ScrapeEnv, press_force_n: float | None = 10.0, inside_lateral_speed: float = 0.2) -> None:
+    def __init__(
+        self, env: ScrapeEnv, press_force_n: float | None = PRESS_FORCE_N, inside_lateral_speed: float = 0.2
+    ) -> None:
         self.env = env
         self.press_force_n = press_force_n
         self.inside_lateral_speed = inside_lateral_speed

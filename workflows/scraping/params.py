@@ -14,6 +14,7 @@ from pydantic import BaseModel, ConfigDict, Field, field_validator, model_valida
 
 from workflows.envs.config import PowderSpec, ScraperSpec, TaskSpec, VialSpec
 from workflows.policies import deep_merge, differences_from
+from workflows.robots.interface import PRESS_FORCE_N
 
 MAX_REGIONS = 96
 MAX_PASSES = 20
@@ -75,9 +76,12 @@ class ScrapeParams(BaseModel):
     press_force_n: Annotated[
         float | None,
         Field(
-            gt=0.0, le=100.0, description="Normal force the controller lets the policy press with, N (null: no cap)."
+            gt=0.0,
+            le=100.0,
+            description="Normal force the controller lets the policy press with, N (null: no cap, and the "
+            "policy's action reaches the arm as it gave it).",
         ),
-    ] = 10.0
+    ] = PRESS_FORCE_N
     region_selection: RegionSelection = RegionSelection.all
     powder_threshold: Annotated[
         float, Field(ge=0.0, le=1.0, description="A region is clean below this fraction of its powder left.")

@@ -61,7 +61,7 @@ from workflows.robots.franka.config import (
     VialTurning,
     WrenchSourceKind,
 )
-from workflows.robots.interface import Feedback, RobotFault, RobotUnreachable
+from workflows.robots.interface import PRESS_FORCE_N, Feedback, RobotFault, RobotUnreachable
 
 logger = logging.getLogger(__name__)
 
@@ -172,7 +172,7 @@ class FrankaScrapingRobot:
         wrench_source: WrenchSource | None = None,
         rig: RigChannel | None = None,
         turntable: Turntable | None = None,
-        press_force_n: float | None = 10.0,
+        press_force_n: float | None = PRESS_FORCE_N,
     ) -> None:
         if config.vial_turning is VialTurning.turntable and turntable is None:
             raise ValueError("vial_turning 'turntable' needs a Turntable (none given)")
@@ -662,7 +662,7 @@ def connect_franka(config: FrankaConfig) -> tuple[franky.Robot, franky.Gripper |
 def open_franka_robot(
     config: FrankaConfig,
     spec: TaskSpec,
-    press_force_n: float | None = 10.0,
+    press_force_n: float | None = PRESS_FORCE_N,
     wrench_source: Callable[[franky.Robot], WrenchSource] | None = None,
     turntable: Turntable | None = None,
 ) -> FrankaScrapingRobot:
