@@ -34,6 +34,7 @@ KINDS = [
     ("training seed", " train "),
     ("franky-sim rig", "franky"),
     ("test process (pytest)", "pytest"),
+    ("pytest-xdist worker", "exec(eval(sys.stdin"),
     ("scrapelab serve", "scrapelab"),
     ("node (eslint, ...)", "node"),
     ("other python", "python"),
@@ -41,7 +42,9 @@ KINDS = [
 
 
 def kind_of(cmdline: list[str]) -> str:
-    text = " " + " ".join(cmdline) + " "
+    # The program by its name alone: a path (the checkout's .venv/bin/python) names no kind.
+    program = cmdline[0].rsplit("/", 1)[-1] if cmdline else ""
+    text = " " + " ".join([program, *cmdline[1:]]) + " "
     for kind, piece in KINDS:
         if piece in text:
             return kind

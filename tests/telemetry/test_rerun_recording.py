@@ -32,6 +32,10 @@ from workflows.telemetry import rerun_layout as paths
 from workflows.telemetry.rerun_recording import TRAIL_EVERY
 from workflows.training.evaluation import evaluate
 
+# How long a closed recorder's live stream may take to send what it held: the gRPC server is a
+# process of its own, and on a loaded machine (two xdist workers on two cores) 30 s was not enough.
+LIVE_S = 180.0
+
 PER_FRAME = [
     *(f"{paths.JOINTS}/panda_joint{i}" for i in range(1, 8)),
     paths.TCP,
@@ -226,7 +230,7 @@ def test_a_run_streams_live_to_a_grpc_server_and_to_its_file_at_once(tmp_path):
         recorder, summary = record_a_live_run(tmp_path, port)
         # close() does not wait for the live stream (a server that went away must not hold up the
         # run); a viewer stays up, this server is stopped next, so wait until the stream has sent all.
-        assert recorder.wait_for_live(timeout_s=30), "the gRPC stream was still sending after 30 s"
+        assert recorder.wait_for_live(timeout_s=LIVE_S), f"the gRPC stream was still sending after {LIVE_S:.0f} s"
         assert recorder.live_state == "sent"
         streamed = received_rows(received, summary["control_steps"])
     finally:
@@ -246,7 +250,7 @@ def test_a_viewer_that_comes_up_after_the_run_has_ended_still_gets_all_of_it(tmp
     received = tmp_path / "received.rrd"
     server, _ = start_grpc_server(tmp_path, received, port=port)
     try:
-        assert recorder.wait_for_live(timeout_s=30), "the gRPC stream was still sending after 30 s"
+        assert recorder.wait_for_live(timeout_s=LIVE_S), f"the gRPC stream was still sending after {LIVE_S:.0f} s"
         assert recorder.live_state == "sent"
         streamed = received_rows(received, summary["control_steps"])
     finally:
@@ -259,5 +263,7 @@ def test_a_missing_grpc_server_holds_up_neither_the_run_nor_the_file(tmp_path):
     recorder, summary = record_a_live_run(tmp_path, free_port(), live_connect_s=2)
     assert summary["state"] == "succeeded"
     assert temporal_rows(tmp_path / "file.rrd")[paths.FORCE] == summary["control_steps"]
-    assert recorder.wait_for_live(timeout_s=30), "the live stream was still waiting for its server after 30 s"
+    assert recorder.wait_for_live(timeout_s=LIVE_S), (
+        f"the live stream was still waiting for its server after {LIVE_S:.0f} s"
+    )
     assert recorder.live_state == "gave up"  # and what it held for the server is let go
