@@ -214,6 +214,9 @@ def test_training_page_shows_curves_per_seed_and_mean(page: Any, service: Servic
     for name in ("seed 0", "seed 1", "mean ± s.e."):
         expect(curves.locator(f'polyline[data-series="{name}"]')).to_have_count(2)  # success and return
     expect(curves.locator("polygon.band")).to_have_count(2)
+    # Success counts force; beside it, on the success chart only, the paper's criterion.
+    expect(curves.locator('polyline[data-series="mean goal reached, force not counted"]')).to_have_count(1)
+    expect(curves).to_contain_text("Success within the force limits")
     expect(page.get_by_test_id("curriculum")).to_contain_text("main")
     models = page.get_by_role("region", name="Saved models")
     expect(models.get_by_role("link", name="seed_0/policy.zip")).to_be_visible()
@@ -234,6 +237,8 @@ def test_an_evaluation_from_the_form(page: Any, service: Service) -> None:
     page.get_by_test_id("submit").click()
     expect(page.get_by_test_id("state")).to_have_text("succeeded", timeout=RUN_TIMEOUT)
     expect(page.get_by_test_id("success-rate")).to_have_text(re.compile(r"\d+ %"))
+    expect(page.get_by_test_id("goal-rate")).to_have_text(re.compile(r"\d+ %"))  # the paper's, beside it
+    expect(page.get_by_test_id("over-limit")).to_contain_text("of episodes, peak")
     expect(page.get_by_role("cell", name="10001")).to_be_visible()  # the second episode's seed
     screenshot(page, "evaluation")
 
