@@ -36,9 +36,13 @@ def time_to_90(seed: int, eval_every: int, budget: int) -> dict[str, object]:
         result = train(config, Path(tmp))
         wall = time.perf_counter() - started
         evals = [r for r in read_jsonl(Path(tmp) / "metrics.jsonl") if r["type"] == "eval"]
-    hit = next((r for r in evals if r["success_rate"] >= 0.9), None)
+    # The paper's criterion (the goal reached in contact, force not counted: goal_rate), as the
+    # curriculum's promotion reads it; success within the force limits is reported beside it.
+    hit = next((r for r in evals if r.get("goal_rate", r["success_rate"]) >= 0.9), None)
     return {
+        "criterion": "goal_rate (the paper's; force not counted)",
         "reached_90": hit is not None,
+        "success_within_limits_at_90": hit["success_rate"] if hit else None,
         "steps_to_90": hit["steps"] if hit else None,
         "wall_s_to_90": hit["wall_s"] if hit else None,
         "wall_s_total": round(wall, 1),

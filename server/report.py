@@ -302,16 +302,14 @@ def outcome_rows(job: Job, public: JobPublic) -> list[tuple[str, str]]:
             rows.append(("Powder recovered", "not measured: this robot has no sensor for it"))
         else:
             met = result.get("target_met")
-            cut = bool(result.get("passes_cut"))
-            verdict = (
-                ""
-                if met is None
-                else " (target met)"
-                if met
-                else " (target not met: passes were cut by a force limit)"
-                if cut
-                else " (target not met)"
-            )
+            if met is None:
+                verdict = ""
+            elif met:
+                verdict = " (target met)"
+            elif result.get("passes_cut"):
+                verdict = " (target not met: passes were cut by a force limit)"
+            else:
+                verdict = " (target not met)"
             rows.append(
                 (
                     "Powder recovered",
